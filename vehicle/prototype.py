@@ -1,0 +1,670 @@
+"""The "prototype": the car simulated in Exudyn, playing the real car of the paper.
+
+The only module of the project that imports ``exudyn``. Topology (paper Section 2, the
+same as the in-house model's):
+
+* chassis, a rigid body;
+* steering rack, a rigid body on a prismatic joint along the chassis y axis, driven
+  kinematically by the maneuver's rack displacement (``ObjectConnectorCoordinate``);
+* front McPherson corners: knuckle (rigid body); lower arm = two massless distance links
+  from its chassis pivots to the ball joint; strut = generic joint that keeps the chassis
+  top mount on the knuckle's strut axis (two constrained translations); tie rod = massless
+  distance link rack - steering arm; spring-damper along the strut;
+* rear five-link corners: knuckle guided by five massless distance links; coil-over;
+* wheels on revolute joints to their knuckles;
+* anti-roll bars: coordinate springs on the difference of the left and right wheel-centre
+  travels (relative translation along the chassis z axis);
+* tires: the law of :mod:`vehicle.tire`, applied by a rigid-body spring-damper connector
+  between the ground and each wheel whose force/torque user function evaluates it (the
+  connector's arguments carry the wheel's pose and velocity, so no model query happens in
+  the user function; Exudyn differentiates it numerically for the Jacobian);
+* traction/braking torque on each rear wheel about its spin axis, reacted by its knuckle.
+
+Time-only inputs (rack displacement, torque) are set once per step in a pre-step user
+function at the step's end time, which is exact for the implicit integrator.
+The 14 dynamic degrees of freedom are those of the paper; the rack's is driven.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import exudyn as exu
+import numpy as np
+from exudyn.utilities import (
+    MarkerBodiesRelativeTranslationCoordinate,
+    MarkerBodyRigid,
+    MarkerNodeCoordinate,
+    NodePointGround,
+    ObjectConnectorCoordinate,
+    ObjectConnectorCoordinateSpringDamper,
+    ObjectConnectorRigidBodySpringDamper,
+    RigidBodyInertia,
+    SensorBody,
+    SensorMarker,
+    SensorObject,
+)
+
+from vehicle.maneuver import Maneuver
+from vehicle.measurements import CHANNEL_NAMES, CORNERS, cardan_angles, relative_spin_angle
+from vehicle.parameters import RigidBodyData, VehicleParameters, mirror
+from vehicle.tire import tire_wrench
+
+_OV = exu.OutputVariableType
+
+
+class SimulationError(RuntimeError):
+    """The simulation diverged or its Newton iteration failed; says when."""
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Exudyn integrator settings of the prototype."""
+
+    spectral_radius: float = 0.9            # generalized-alpha numerical damping rho_inf
+    newton_relative_tolerance: float = 1e-8
+    newton_absolute_tolerance: float = 1e-8
+    modified_newton: bool = True
+
+
+def _rotation_y_to(axis: np.ndarray) -> np.ndarray:
+    """Smallest rotation that takes e_y onto ``axis`` (the body frame of a wheel)."""
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    ey = np.array([0.0, 1.0, 0.0])
+    v = np.cross(ey, a)
+    s, c = np.linalg.norm(v), float(ey @ a)
+    if s < 1e-14:
+        return np.eye(3)
+    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]]) / s
+    return np.eye(3) + s * k + (1 - c) * k @ k
+
+
+@dataclass
+class _Corner:
+    name: str
+    centre: np.ndarray
+    knuckle: int
+    wheel: int
+    spring: int
+    wheel_frame: np.ndarray
+    knuckle_com: np.ndarray
+    tire: int = -1
+    drive_loads: tuple[int, int] | None = None
+
+
+@dataclass
+class Prototype:
+    """The Exudyn car, built from parameters and a maneuver; call :meth:`simulate`.
+
+    Parameters
+    ----------
+    params
+        Car parameters (``load_parameters()``).
+    maneuver
+        Inputs (``load_maneuver()``).
+    dt
+        Fixed time step, s.
+    options
+        Integrator settings.
+    """
+
+    params: VehicleParameters
+    maneuver: Maneuver
+    dt: float = 1e-3
+    options: SolverOptions = field(default_factory=SolverOptions)
+    node_type: exu.NodeType = exu.NodeType.RotationEulerParameters
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.dt) and 0.0 < self.dt <= 0.01):
+            raise ValueError(f"time step dt = {self.dt!r} s must be in (0, 0.01]")
+        self.maneuver.check_rack_travel(self.params.rack.travel_m)
+        self.system_container = exu.SystemContainer()
+        self.mbs = self.system_container.AddSystem()
+        self._corners: list[_Corner] = []
+        self._static_phase = False
+        self.static_lock_force_N = float("nan")
+        self._sensors: dict[str, int] = {}
+        self._build()
+
+    # ---------------------------------------------------------------------------------
+    # building
+    # ---------------------------------------------------------------------------------
+    def _to_ground(self, design_point) -> np.ndarray:
+        """Design-frame point at t = 0 in the ground frame."""
+        return np.asarray(design_point, dtype=float) + np.array([0.0, 0.0, self.params.ride_height_m])
+
+    def _body(self, name: str, data: RigidBodyData, frame: np.ndarray = np.eye(3)) -> int:
+        inertia = RigidBodyInertia(
+            mass=data.mass_kg, inertiaTensor=frame.T @ np.asarray(data.inertia_kg_m2) @ frame
+        )
+        return self.mbs.CreateRigidBody(
+            name=name,
+            inertia=inertia,
+            referencePosition=self._to_ground(data.com_m),
+            referenceRotationMatrix=frame,
+            gravity=[0.0, 0.0, -self.params.gravity_m_per_s2],
+            nodeType=self.node_type,
+        )
+
+    def _build(self) -> None:
+        p = self.params
+        mbs = self.mbs
+        self.ground = mbs.CreateGround()
+        self.chassis = self._body("chassis", p.chassis)
+        self._chassis_com = np.asarray(p.chassis.com_m)
+        rack_data = RigidBodyData(p.rack.mass_kg, p.rack.centre_m, p.rack.inertia_kg_m2)
+        self.rack = self._body("rack", rack_data)
+        mbs.CreatePrismaticJoint(
+            itemNumbers=[self.chassis, self.rack],
+            position=self._to_ground(p.rack.centre_m),
+            axis=[0.0, 1.0, 0.0],
+            show=False,
+        )
+        # rheonomic driver: rack displacement relative to the chassis = s(t)
+        ground_node = mbs.AddNode(NodePointGround())
+        m_ground_coord = mbs.AddMarker(MarkerNodeCoordinate(nodeNumber=ground_node, coordinate=0))
+        m_rack_coord = mbs.AddMarker(
+            MarkerBodiesRelativeTranslationCoordinate(
+                bodyNumbers=[self.chassis, self.rack],
+                localPosition0=list(np.asarray(p.rack.centre_m) - self._chassis_com),
+                localPosition1=[0.0, 0.0, 0.0],
+                axis0=[0.0, 1.0, 0.0],
+            )
+        )
+        self.rack_driver = mbs.AddObject(
+            ObjectConnectorCoordinate(
+                markerNumbers=[m_ground_coord, m_rack_coord],
+                offset=self.maneuver.rack(0.0),
+            )
+        )
+        self._sensors["rack"] = mbs.AddSensor(
+            SensorMarker(markerNumber=m_rack_coord, outputVariableType=_OV.Coordinates, storeInternal=True)
+        )
+        for side in ("l", "r"):
+            self._build_front(side)
+        for side in ("l", "r"):
+            self._build_rear(side)
+        self._build_anti_roll_bars()
+        for corner in self._corners:
+            self._build_tire(corner)
+        self._build_drive()
+        self._build_sensors()
+        self._locks = self._static_locks()
+        for lock in self._locks:
+            mbs.SetObjectParameter(lock, "activeConnector", False)
+        mbs.SetPreStepUserFunction(self._pre_step)
+        mbs.Assemble()
+
+    def _side(self, point, side: str) -> np.ndarray:
+        return np.asarray(point if side == "l" else mirror(point), dtype=float)
+
+    def _wheel_body(self, name: str, corner_data, side: str) -> tuple[int, np.ndarray]:
+        axis = self._side(corner_data.spin_axis, side)
+        frame = _rotation_y_to(axis)
+        w = corner_data.wheel
+        inertia = RigidBodyInertia(
+            mass=w.mass_kg,
+            inertiaTensor=np.diag(
+                [w.transverse_inertia_kg_m2, w.spin_inertia_kg_m2, w.transverse_inertia_kg_m2]
+            ),
+        )
+        centre = self._side(corner_data.wheel_centre_m, side)
+        body = self.mbs.CreateRigidBody(
+            name=name,
+            inertia=inertia,
+            referencePosition=self._to_ground(centre),
+            referenceRotationMatrix=frame,
+            gravity=[0.0, 0.0, -self.params.gravity_m_per_s2],
+            nodeType=self.node_type,
+        )
+        return body, frame
+
+    def _knuckle_body(self, name: str, corner_data, side: str) -> tuple[int, np.ndarray]:
+        k = corner_data.knuckle
+        if side == "l":
+            data = k
+        else:
+            mirror_m = np.diag([1.0, -1.0, 1.0])
+            inertia = mirror_m @ np.asarray(k.inertia_kg_m2) @ mirror_m
+            data = RigidBodyData(k.mass_kg, mirror(k.com_m), tuple(map(tuple, inertia)))
+        return self._body(name, data), np.asarray(data.com_m)
+
+    def _local(self, design_point, com: np.ndarray) -> list[float]:
+        return list(np.asarray(design_point, dtype=float) - com)
+
+    def _distance_link(self, body0: int, com0: np.ndarray, point0, body1: int, com1: np.ndarray, point1) -> None:
+        self.mbs.CreateDistanceConstraint(
+            itemNumbers=[body0, body1],
+            localPosition0=self._local(point0, com0),
+            localPosition1=self._local(point1, com1),
+            distance=None,
+            show=False,
+        )
+
+    def _spring(self, knuckle: int, knuckle_com: np.ndarray, top, lower, data) -> int:
+        length = float(np.linalg.norm(np.subtract(top, lower)))
+        return self.mbs.CreateSpringDamper(
+            itemNumbers=[self.chassis, knuckle],
+            localPosition0=self._local(top, self._chassis_com),
+            localPosition1=self._local(lower, knuckle_com),
+            referenceLength=length,
+            stiffness=data.stiffness_N_per_m,
+            damping=data.damping_N_s_per_m,
+            force=-data.preload_N,  # Exudyn: f > 0 is tension
+            show=False,
+        )
+
+    def _wheel_joint(self, knuckle: int, wheel: int, centre: np.ndarray, axis: np.ndarray) -> None:
+        self.mbs.CreateRevoluteJoint(
+            itemNumbers=[knuckle, wheel], position=self._to_ground(centre), axis=list(axis), show=False
+        )
+
+    def _build_front(self, side: str) -> None:
+        c = self.params.front
+        pt = {name: self._side(getattr(c, name), side) for name in (
+            "wheel_centre_m", "lower_arm_front_pivot_m", "lower_arm_rear_pivot_m", "ball_joint_m",
+            "strut_top_m", "strut_lower_m", "tie_rod_inner_m", "tie_rod_outer_m")}
+        knuckle, kcom = self._knuckle_body(f"knuckle_f{side}", c, side)
+        wheel, frame = self._wheel_body(f"wheel_f{side}", c, side)
+        self._wheel_joint(knuckle, wheel, pt["wheel_centre_m"], frame[:, 1])
+        ccom = self._chassis_com
+        for pivot in ("lower_arm_front_pivot_m", "lower_arm_rear_pivot_m"):
+            self._distance_link(self.chassis, ccom, pt[pivot], knuckle, kcom, pt["ball_joint_m"])
+        # strut: the chassis top mount stays on the knuckle's strut axis (x, y of J0 locked)
+        axis = pt["strut_top_m"] - pt["strut_lower_m"]
+        axis /= np.linalg.norm(axis)
+        strut_frame = _rotation_y_to(axis) @ np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+        assert np.allclose(strut_frame[:, 2], axis)
+        self.mbs.CreateGenericJoint(
+            itemNumbers=[knuckle, self.chassis],
+            position=self._to_ground(pt["strut_top_m"]),
+            rotationMatrixAxes=strut_frame,
+            constrainedAxes=[1, 1, 0, 0, 0, 0],
+            show=False,
+        )
+        rack_com = np.asarray(self.params.rack.centre_m)
+        self._distance_link(self.rack, rack_com, pt["tie_rod_inner_m"], knuckle, kcom, pt["tie_rod_outer_m"])
+        spring = self._spring(knuckle, kcom, pt["strut_top_m"], pt["strut_lower_m"], c.spring)
+        self._corners.append(_Corner(f"f{side}", pt["wheel_centre_m"], knuckle, wheel, spring, frame, kcom))
+
+    def _build_rear(self, side: str) -> None:
+        c = self.params.rear
+        knuckle, kcom = self._knuckle_body(f"knuckle_r{side}", c, side)
+        wheel, frame = self._wheel_body(f"wheel_r{side}", c, side)
+        centre = self._side(c.wheel_centre_m, side)
+        self._wheel_joint(knuckle, wheel, centre, frame[:, 1])
+        for chassis_point, knuckle_point in c.links:
+            self._distance_link(
+                self.chassis, self._chassis_com, self._side(chassis_point, side),
+                knuckle, kcom, self._side(knuckle_point, side),
+            )
+        spring = self._spring(
+            knuckle, kcom, self._side(c.spring_top_m, side), self._side(c.spring_lower_m, side), c.spring
+        )
+        self._corners.append(_Corner(f"r{side}", centre, knuckle, wheel, spring, frame, kcom))
+
+    def _travel_marker(self, corner: _Corner, centre) -> int:
+        return self.mbs.AddMarker(
+            MarkerBodiesRelativeTranslationCoordinate(
+                bodyNumbers=[self.chassis, corner.knuckle],
+                localPosition0=self._local(centre, self._chassis_com),
+                localPosition1=self._local(centre, corner.knuckle_com),
+                axis0=[0.0, 0.0, 1.0],
+            )
+        )
+
+    def _build_anti_roll_bars(self) -> None:
+        by_name = {c.name: c for c in self._corners}
+        for axle, data in (("f", self.params.front), ("r", self.params.rear)):
+            left = self._travel_marker(by_name[f"{axle}l"], self._side(data.wheel_centre_m, "l"))
+            right = self._travel_marker(by_name[f"{axle}r"], self._side(data.wheel_centre_m, "r"))
+            self.mbs.AddObject(
+                ObjectConnectorCoordinateSpringDamper(
+                    markerNumbers=[right, left],
+                    stiffness=data.anti_roll_bar_N_per_m,
+                )
+            )
+            for s, m in (("l", left), ("r", right)):
+                self._sensors[f"travel_{axle}{s}"] = self.mbs.AddSensor(
+                    SensorMarker(markerNumber=m, outputVariableType=_OV.Coordinates, storeInternal=True)
+                )
+
+    def _build_tire(self, corner: _Corner) -> None:
+        tire = self.params.tire
+        local_axis_col = 1  # wheel body frame: local y is the spin axis
+
+        def force_torque(mbs, t, item, displacement, rotation, velocity, omega, k, d, rj0, rj1, offset):
+            # rotation: Tait-Bryan xyz angles of the wheel frame, A = Rx Ry Rz; column 1
+            s0, c0 = math.sin(rotation[0]), math.cos(rotation[0])
+            s1, c1 = math.sin(rotation[1]), math.cos(rotation[1])
+            s2, c2 = math.sin(rotation[2]), math.cos(rotation[2])
+            axle = (-c1 * s2, c0 * c2 - s0 * s1 * s2, s0 * c2 + c0 * s1 * s2)
+            out = tire_wrench(
+                (displacement[0], displacement[1], displacement[2]),
+                (velocity[0], velocity[1], velocity[2]),
+                axle,
+                (omega[0], omega[1], omega[2]),
+                tire,
+            )
+            f, m = out.force, out.moment
+            # the connector applies minus its value to marker 1 (the wheel)
+            return [-f[0], -f[1], -f[2], -m[0], -m[1], -m[2]]
+
+        assert local_axis_col == 1
+        m_ground = self.mbs.AddMarker(MarkerBodyRigid(bodyNumber=self.ground, localPosition=[0.0, 0.0, 0.0]))
+        m_wheel = self.mbs.AddMarker(MarkerBodyRigid(bodyNumber=corner.wheel, localPosition=[0.0, 0.0, 0.0]))
+        corner.tire = self.mbs.AddObject(
+            ObjectConnectorRigidBodySpringDamper(
+                markerNumbers=[m_ground, m_wheel],
+                springForceTorqueUserFunction=force_torque,
+            )
+        )
+
+    def _build_drive(self) -> None:
+        for corner in self._corners:
+            if corner.name.startswith("r"):
+                on_wheel = self.mbs.CreateTorque(
+                    bodyNumber=corner.wheel, loadVector=[0.0, 0.0, 0.0], bodyFixed=True, show=False
+                )
+                on_knuckle = self.mbs.CreateTorque(
+                    bodyNumber=corner.knuckle, loadVector=[0.0, 0.0, 0.0], bodyFixed=True, show=False
+                )
+                corner.drive_loads = (on_wheel, on_knuckle)
+
+    def _pre_step(self, mbs, t: float) -> bool:
+        """Set the time-only inputs at the end time ``t`` of the step being solved.
+
+        The static solver calls it too, with its load-step "time": it gets t = 0 inputs.
+        """
+        if self._static_phase:
+            t = 0.0
+        mbs.SetObjectParameter(self.rack_driver, "offset", self.maneuver.rack(t))
+        torque = self.maneuver.torque(t)
+        for corner in self._corners:
+            if corner.drive_loads is not None:
+                on_wheel, on_knuckle = corner.drive_loads
+                mbs.SetLoadParameter(on_wheel, "loadVector", [0.0, torque, 0.0])
+                # knuckle frame = design axes: the spin axis in it is the wheel frame's y
+                mbs.SetLoadParameter(on_knuckle, "loadVector", list(-torque * corner.wheel_frame[:, 1]))
+        return True
+
+    def _build_sensors(self) -> None:
+        mbs, s = self.mbs, self._sensors
+
+        def add(key: str, sensor) -> None:
+            s[key] = mbs.AddSensor(sensor)
+
+        add("p1", SensorBody(bodyNumber=self.chassis, localPosition=self._local(self.params.p1_m, self._chassis_com),
+                             outputVariableType=_OV.Position, storeInternal=True))
+        add("com", SensorBody(bodyNumber=self.chassis, outputVariableType=_OV.Position, storeInternal=True))
+        add("chassis_rot", SensorBody(bodyNumber=self.chassis, outputVariableType=_OV.RotationMatrix, storeInternal=True))
+        add("com_vel", SensorBody(bodyNumber=self.chassis, outputVariableType=_OV.Velocity, storeInternal=True))
+        add("com_acc", SensorBody(bodyNumber=self.chassis, outputVariableType=_OV.Acceleration, storeInternal=True))
+        add("chassis_omega", SensorBody(bodyNumber=self.chassis, outputVariableType=_OV.AngularVelocity, storeInternal=True))
+        for c in self._corners:
+            add(f"spring_{c.name}", SensorObject(objectNumber=c.spring, outputVariableType=_OV.Distance, storeInternal=True))
+            add(f"wheel_rot_{c.name}", SensorBody(bodyNumber=c.wheel, outputVariableType=_OV.RotationMatrix, storeInternal=True))
+            add(f"knuckle_rot_{c.name}", SensorBody(bodyNumber=c.knuckle, outputVariableType=_OV.RotationMatrix, storeInternal=True))
+            add(f"tire_{c.name}", SensorObject(objectNumber=c.tire, outputVariableType=_OV.ForceLocal, storeInternal=True))
+            add(f"wheel_omega_{c.name}", SensorBody(bodyNumber=c.wheel, outputVariableType=_OV.AngularVelocity, storeInternal=True))
+
+    # ---------------------------------------------------------------------------------
+    # analysis
+    # ---------------------------------------------------------------------------------
+    def degrees_of_freedom(self) -> dict[str, int]:
+        """Exudyn's own count: ``ComputeSystemDegreeOfFreedom`` on the assembled system."""
+        info = self.mbs.ComputeSystemDegreeOfFreedom(verbose=False)
+        return {
+            "dof": int(info["degreeOfFreedom"]),
+            "redundant_constraints": int(info["redundantConstraints"]),
+            "ode2_coordinates": int(info["nODE2"]),
+            # generic joints reserve all six equations; the unused ones are "pure" AE
+            "constraints": int(info["nAE"]) - int(info["nPureAE"]),
+        }
+
+    def _settings(self, t_end: float) -> exu.SimulationSettings:
+        ss = exu.SimulationSettings()
+        steps = int(round(t_end / self.dt))
+        ss.timeIntegration.numberOfSteps = steps
+        ss.timeIntegration.endTime = steps * self.dt
+        ss.timeIntegration.adaptiveStep = False
+        ss.timeIntegration.verboseMode = 0
+        ss.timeIntegration.generalizedAlpha.spectralRadius = self.options.spectral_radius
+        ss.timeIntegration.newton.useModifiedNewton = self.options.modified_newton
+        ss.timeIntegration.newton.relativeTolerance = self.options.newton_relative_tolerance
+        ss.timeIntegration.newton.absoluteTolerance = self.options.newton_absolute_tolerance
+        ss.solutionSettings.writeSolutionToFile = False
+        ss.solutionSettings.sensorsWritePeriod = self.dt
+        ss.displayComputationTime = False
+        ss.displayStatistics = False
+        return ss
+
+    def _static_locks(self) -> list[int]:
+        """Springs on the neutral directions of the static problem (see :meth:`solve_static`)."""
+        k_lin, k_rot = 1e6, 1e6
+        locks = []
+        m_ground = self.mbs.AddMarker(
+            MarkerBodyRigid(bodyNumber=self.ground, localPosition=list(self._to_ground(self._chassis_com)))
+        )
+        m_chassis = self.mbs.AddMarker(MarkerBodyRigid(bodyNumber=self.chassis, localPosition=[0.0, 0.0, 0.0]))
+        locks.append(self.mbs.AddObject(ObjectConnectorRigidBodySpringDamper(
+            markerNumbers=[m_ground, m_chassis],
+            stiffness=np.diag([k_lin, k_lin, 0.0, 0.0, 0.0, k_rot]),
+        )))
+        for corner in self._corners:
+            m_knuckle = self.mbs.AddMarker(MarkerBodyRigid(
+                bodyNumber=corner.knuckle, localPosition=list(self._local(corner.centre, corner.knuckle_com))))
+            m_wheel = self.mbs.AddMarker(MarkerBodyRigid(bodyNumber=corner.wheel, localPosition=[0.0, 0.0, 0.0]))
+            locks.append(self.mbs.AddObject(ObjectConnectorRigidBodySpringDamper(
+                markerNumbers=[m_knuckle, m_wheel],
+                stiffness=np.diag([0.0, 0.0, 0.0, 0.0, k_rot, 0.0]),
+                rotationMarker0=corner.wheel_frame,
+            )))
+        return locks
+
+    def solve_static(self) -> None:
+        """Static equilibrium on flat ground at t = 0; it becomes the initial state.
+
+        At rest the tangential tire forces vanish, so the chassis' road-plane translation
+        and yaw and the wheel spins are neutral directions: the static Jacobian is
+        singular there. Springs on exactly those directions (chassis x, y, yaw to the
+        ground; each wheel's spin to its knuckle) make it regular; with no horizontal
+        load on the car they carry no force at the equilibrium, and they are switched off
+        before the dynamic run. The largest force left in them is checked.
+        """
+        for lock in self._locks:
+            self.mbs.SetObjectParameter(lock, "activeConnector", True)
+        self._static_phase = True
+        ss = self._settings(self.dt)
+        ss.staticSolver.newton.relativeTolerance = 1e-10
+        ss.staticSolver.newton.absoluteTolerance = 1e-8
+        ss.staticSolver.numberOfLoadSteps = 1
+        ss.staticSolver.adaptiveStep = False
+        ss.staticSolver.verboseMode = 0
+        try:
+            ok = self.mbs.SolveStatic(ss)
+        except exu.exudynCPP.SolverError as exc:  # type: ignore[attr-defined]
+            raise SimulationError(f"static equilibrium: Exudyn's static solver failed: {exc}") from exc
+        finally:
+            self._static_phase = False
+        if not ok:
+            raise SimulationError("static equilibrium: Exudyn's static solver did not converge")
+        q = self.mbs.systemData.GetODE2Coordinates(configuration=exu.ConfigurationType.Current)
+        if not np.all(np.isfinite(q)):
+            raise SimulationError("static equilibrium produced non-finite coordinates")
+        self.static_lock_force_N = max(
+            float(np.max(np.abs(self.mbs.GetObjectOutput(lock, _OV.ForceLocal)))) for lock in self._locks
+        )
+        for lock in self._locks:
+            self.mbs.SetObjectParameter(lock, "activeConnector", False)
+        self.mbs.systemData.SetODE2Coordinates(q, configuration=exu.ConfigurationType.Initial)
+        self.mbs.systemData.SetODE2Coordinates_t(np.zeros_like(q), configuration=exu.ConfigurationType.Initial)
+
+    def simulate(self, t_end: float | None = None, *, static_start: bool = True) -> PrototypeRun:
+        """Run the maneuver from rest; returns the recorded run.
+
+        Raises
+        ------
+        SimulationError
+            With the simulated time, if Newton fails or the state stops being finite.
+        """
+        t_end = self.maneuver.t_end_s if t_end is None else float(t_end)
+        if not (np.isfinite(t_end) and t_end >= self.dt):
+            raise ValueError(f"t_end = {t_end!r} s must be at least one step ({self.dt} s)")
+        if static_start:
+            self.solve_static()
+        ss = self._settings(t_end)
+        cpu0 = time.process_time()
+        wall0 = time.perf_counter()
+        try:
+            ok = self.mbs.SolveDynamic(ss, solverType=exu.DynamicSolverType.GeneralizedAlpha)
+        except RuntimeError as exc:  # Exudyn raises on a failed Newton with some settings
+            t_fail = self.mbs.systemData.GetTime()
+            raise SimulationError(f"Exudyn failed at t = {t_fail:.4f} s: {exc}") from exc
+        cpu = time.process_time() - cpu0
+        wall = time.perf_counter() - wall0
+        t_now = self.mbs.systemData.GetTime()
+        if not ok or t_now < ss.timeIntegration.endTime - 0.5 * self.dt:
+            raise SimulationError(
+                f"Exudyn's Newton iteration failed at t = {t_now:.4f} s "
+                f"(step {int(round(t_now / self.dt))} of {ss.timeIntegration.numberOfSteps})"
+            )
+        stats = self.mbs.sys["dynamicSolver"]
+        run = self._collect(cpu, wall, int(stats.it.newtonStepsCount), int(stats.it.newtonJacobiCount),
+                            ss.timeIntegration.numberOfSteps)
+        return run
+
+    def _data(self, key: str) -> np.ndarray:
+        return np.asarray(self.mbs.GetSensorStoredData(self._sensors[key]))
+
+    def _collect(self, cpu: float, wall: float, newton: int, jacobians: int, steps: int) -> PrototypeRun:
+        t = self._data("com")[:, 0]
+        rot = self._data("chassis_rot")[:, 1:].reshape(-1, 3, 3)
+        p1 = self._data("p1")[:, 1:]
+        v1, v2 = rot[:, :, 0], rot[:, :, 1]
+        channels = [p1[:, 0], p1[:, 1], p1[:, 2], v1[:, 1], v1[:, 2], v2[:, 2]]
+        by = {c.name: c for c in self._corners}
+        for name in CORNERS:
+            channels.append(self._data(f"spring_{name}")[:, 1])
+        for name in CORNERS:
+            c = by[name]
+            a_w = self._data(f"wheel_rot_{name}")[:, 1:].reshape(-1, 3, 3)
+            a_k = self._data(f"knuckle_rot_{name}")[:, 1:].reshape(-1, 3, 3)
+            channels.append(relative_spin_angle(a_k, a_w, c.wheel_frame))
+        channels_arr = np.column_stack(channels)
+        tire_force = np.stack([-self._data(f"tire_{n}")[:, 1:4] for n in CORNERS], axis=1)
+        wheel_omega = np.stack([self._data(f"wheel_omega_{n}")[:, 1:] for n in CORNERS], axis=1)
+        run = PrototypeRun(
+            time=t,
+            channels=channels_arr,
+            com=self._data("com")[:, 1:],
+            cardan=cardan_angles(rot),
+            chassis_rotation=rot,
+            com_velocity=self._data("com_vel")[:, 1:],
+            com_acceleration=self._data("com_acc")[:, 1:],
+            chassis_angular_velocity=self._data("chassis_omega")[:, 1:],
+            tire_force=tire_force,
+            wheel_angular_velocity=wheel_omega,
+            rack=self._data("rack")[:, 1],
+            rack_input=np.asarray(self.maneuver.rack_m.value(t)),
+            torque_input=np.asarray(self.maneuver.rear_torque_N_m.value(t)),
+            dt=self.dt,
+            steps=steps,
+            cpu_time_s=cpu,
+            wall_time_s=wall,
+            newton_iterations=newton,
+            jacobian_evaluations=jacobians,
+        )
+        run.check_finite()
+        return run
+
+
+@dataclass(frozen=True)
+class PrototypeRun:
+    """A recorded prototype run: the 14 measured channels and the reference motion.
+
+    Arrays have one row per sample (t = 0 and every step). Angles in rad.
+    """
+
+    time: np.ndarray
+    channels: np.ndarray                 # (N, 14), see vehicle.measurements.CHANNEL_NAMES
+    com: np.ndarray                      # (N, 3) chassis centre of mass, ground frame
+    cardan: np.ndarray                   # (N, 3) roll, pitch, yaw (Z-Y-X Cardan)
+    chassis_rotation: np.ndarray         # (N, 3, 3)
+    com_velocity: np.ndarray             # (N, 3)
+    com_acceleration: np.ndarray         # (N, 3)
+    chassis_angular_velocity: np.ndarray  # (N, 3)
+    tire_force: np.ndarray               # (N, 4, 3) force on each wheel (fl, fr, rl, rr), ground frame
+    wheel_angular_velocity: np.ndarray   # (N, 4, 3)
+    rack: np.ndarray                     # (N,) rack displacement achieved by the driver
+    rack_input: np.ndarray               # (N,) rack displacement demanded by the maneuver
+    torque_input: np.ndarray             # (N,) torque on each rear wheel
+    dt: float
+    steps: int
+    cpu_time_s: float
+    wall_time_s: float
+    newton_iterations: int
+    jacobian_evaluations: int
+    channel_names: tuple[str, ...] = CHANNEL_NAMES
+
+    def check_finite(self) -> None:
+        """Raise :class:`SimulationError` at the first non-finite sample."""
+        for name in ("channels", "com", "cardan", "com_velocity", "tire_force"):
+            arr = getattr(self, name).reshape(len(self.time), -1)
+            bad = ~np.all(np.isfinite(arr), axis=1)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise SimulationError(f"non-finite '{name}' at t = {self.time[i]:.4f} s (step {i})")
+
+    @property
+    def speed(self) -> np.ndarray:
+        """Horizontal speed of the chassis centre of mass, m/s."""
+        return np.hypot(self.com_velocity[:, 0], self.com_velocity[:, 1])
+
+    @property
+    def lateral_acceleration(self) -> np.ndarray:
+        """CoM acceleration along the chassis y axis projected on the road, m/s^2."""
+        lateral = self.chassis_rotation[:, :, 1].copy()
+        lateral[:, 2] = 0.0
+        lateral /= np.linalg.norm(lateral, axis=1, keepdims=True)
+        return np.einsum("ij,ij->i", self.com_acceleration, lateral)
+
+    def save_npz(self, path) -> None:
+        """All arrays and scalars into one compressed ``.npz``."""
+        data = {f.name: getattr(self, f.name) for f in self.__dataclass_fields__.values()}
+        data["channel_names"] = np.asarray(self.channel_names)
+        np.savez_compressed(path, **data)
+
+    @classmethod
+    def load_npz(cls, path) -> PrototypeRun:
+        """Read a run written by :meth:`save_npz`."""
+        with np.load(path) as z:
+            kwargs = {}
+            for f in cls.__dataclass_fields__.values():
+                v = z[f.name]
+                if f.name == "channel_names":
+                    kwargs[f.name] = tuple(str(x) for x in v)
+                elif v.ndim == 0:
+                    kwargs[f.name] = v.item()
+                else:
+                    kwargs[f.name] = v
+        return cls(**kwargs)
+
+
+def simulate_prototype(
+    params: VehicleParameters,
+    maneuver: Maneuver,
+    dt: float = 1e-3,
+    t_end: float | None = None,
+    options: SolverOptions | None = None,
+    on_build: Callable[[Prototype], None] | None = None,
+) -> PrototypeRun:
+    """Build and run the prototype in one call."""
+    proto = Prototype(params, maneuver, dt, options or SolverOptions())
+    if on_build is not None:
+        on_build(proto)
+    return proto.simulate(t_end)
