@@ -143,3 +143,24 @@ def motion_ratio(corner: McPhersonData | MultiLinkData, h: float = 1e-4) -> floa
     up = spring_length(corner, solve_corner(corner, h))
     down = spring_length(corner, solve_corner(corner, -h))
     return float(-(up - down) / (2.0 * h))
+
+
+def wheel_rate(corner: McPhersonData | MultiLinkData, h: float = 1e-3) -> float:
+    """Vertical stiffness at the wheel centre from the spring, N/m, at design.
+
+    By virtual work the spring's vertical force at the wheel centre is
+    ``F_w(z) = F_s(L(z)) * MR(z)`` with ``F_s = preload + k (L_design - L)`` and
+    ``MR = -dL/dz``; the wheel rate is ``dF_w/dz``. Besides ``k MR^2`` it contains the
+    preload's geometric term ``F_s dMR/dz``, which the spring rate alone misses.
+    """
+    top, lower = spring_points(corner)
+    design = float(np.linalg.norm(top - lower))
+    spring = corner.spring
+
+    def vertical_force(z: float) -> float:
+        lengths = [spring_length(corner, solve_corner(corner, z + dz)) for dz in (-1e-5, 1e-5)]
+        ratio = -(lengths[1] - lengths[0]) / 2e-5
+        length = spring_length(corner, solve_corner(corner, z))
+        return (spring.preload_N + spring.stiffness_N_per_m * (design - length)) * ratio
+
+    return float((vertical_force(h) - vertical_force(-h)) / (2.0 * h))

@@ -4,9 +4,9 @@
   by kinematic guidance;
 * traction/braking torque ``T(t)`` (N m) on EACH rear wheel, positive driving forward.
 
-Each input is a :class:`SmoothProfile`: knots ``(t_i, u_i)`` joined by quintic smoothsteps,
-so the input and its first two time derivatives are continuous and the derivative is
-analytic (the rheonomic constraint of the rack needs ``ds/dt``).
+Each input is a :class:`SmoothProfile`: knots ``(t_i, u_i)`` joined by a shape-preserving
+cubic, so the input and its time derivative are continuous and the derivative is analytic
+(the rheonomic constraint of the rack needs ``ds/dt``).
 A maneuver file is TOML::
 
     name = "..."
@@ -22,11 +22,13 @@ A maneuver file is TOML::
 from __future__ import annotations
 
 import tomllib
+from bisect import bisect_right
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.interpolate import PchipInterpolator
 
 DEFAULT_MANEUVER_FILE = Path(__file__).parent / "data" / "maneuver_iso3888.toml"
 
@@ -37,18 +39,21 @@ class ManeuverError(ValueError):
 
 @dataclass(frozen=True)
 class SmoothProfile:
-    """Piecewise quintic-smoothstep interpolation of knots ``(t_i, u_i)``.
+    """Shape-preserving piecewise cubic (PCHIP, Fritsch-Carlson) through knots ``(t_i, u_i)``.
 
-    Between knots ``i`` and ``i+1``, with ``s = (t - t_i) / (t_{i+1} - t_i)``::
+    The input and its first time derivative are continuous and analytic; the curve never
+    overshoots its knots (flat stretches stay flat, monotone ramps stay monotone), so the
+    knot values bound the input. Between knots ``i`` and ``i+1``, with
+    ``h = t_{i+1} - t_i``, ``s = (t - t_i) / h`` and knot slopes ``m_i``::
 
-        u(t)  = u_i + (u_{i+1} - u_i) (10 s^3 - 15 s^4 + 6 s^5)
-        du/dt = (u_{i+1} - u_i) (30 s^2 - 60 s^3 + 30 s^4) / (t_{i+1} - t_i)
+        u(t) = h00(s) u_i + h h10(s) m_i + h01(s) u_{i+1} + h h11(s) m_{i+1}
 
-    Constant before the first and after the last knot.
+    (cubic Hermite basis). Constant before the first and after the last knot.
     """
 
     times: tuple[float, ...]
     values: tuple[float, ...]
+    slopes: tuple[float, ...]
 
     @classmethod
     def from_knots(cls, knots: Any, name: str) -> SmoothProfile:
@@ -71,36 +76,43 @@ class SmoothProfile:
                 f"'{name}.knots' times must increase strictly: knot {i + 1} at "
                 f"t = {arr[i + 1, 0]} s follows t = {arr[i, 0]} s"
             )
-        return cls(tuple(arr[:, 0].tolist()), tuple(arr[:, 1].tolist()))
+        if arr.shape[0] == 1:
+            slopes = np.zeros(1)
+        else:
+            slopes = PchipInterpolator(arr[:, 0], arr[:, 1])(arr[:, 0], 1)
+        return cls(tuple(arr[:, 0].tolist()), tuple(arr[:, 1].tolist()), tuple(slopes.tolist()))
 
-    def _segment(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        times = np.asarray(self.times)
-        values = np.asarray(self.values)
-        if times.size == 1:
-            zero = np.zeros_like(t)
-            return zero, np.ones_like(t), np.full_like(t, values[0]), zero
-        i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, times.size - 2)
-        span = times[i + 1] - times[i]
-        s = np.clip((t - times[i]) / span, 0.0, 1.0)
-        return s, span, values[i], values[i + 1] - values[i]
+    def _evaluate(self, t: float) -> tuple[float, float]:
+        times = self.times
+        if t <= times[0]:
+            return self.values[0], 0.0
+        if t >= times[-1]:
+            return self.values[-1], 0.0
+        i = bisect_right(times, t) - 1
+        h = times[i + 1] - times[i]
+        s = (t - times[i]) / h
+        u0, u1 = self.values[i], self.values[i + 1]
+        m0, m1 = self.slopes[i], self.slopes[i + 1]
+        s2, s3 = s * s, s * s * s
+        value = (2 * s3 - 3 * s2 + 1) * u0 + (s3 - 2 * s2 + s) * h * m0 + (-2 * s3 + 3 * s2) * u1 + (s3 - s2) * h * m1
+        rate = ((6 * s2 - 6 * s) * u0 + (-6 * s2 + 6 * s) * u1) / h + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1
+        return value, rate
 
     def value(self, t: float | np.ndarray) -> float | np.ndarray:
         """``u(t)``."""
-        tt = np.asarray(t, dtype=float)
-        s, _, u0, du = self._segment(tt)
-        out = u0 + du * s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
-        return float(out) if np.ndim(t) == 0 else out
+        if np.ndim(t) == 0:
+            return self._evaluate(float(t))[0]
+        return np.array([self._evaluate(float(x))[0] for x in np.ravel(t)]).reshape(np.shape(t))
 
     def derivative(self, t: float | np.ndarray) -> float | np.ndarray:
         """``du/dt``."""
-        tt = np.asarray(t, dtype=float)
-        s, span, _, du = self._segment(tt)
-        out = du * 30.0 * s**2 * (1.0 - s) ** 2 / span
-        return float(out) if np.ndim(t) == 0 else out
+        if np.ndim(t) == 0:
+            return self._evaluate(float(t))[1]
+        return np.array([self._evaluate(float(x))[1] for x in np.ravel(t)]).reshape(np.shape(t))
 
     @property
     def peak(self) -> float:
-        """Largest absolute value (the smoothstep never overshoots its knots)."""
+        """Largest absolute value (PCHIP never overshoots its knots)."""
         return float(np.max(np.abs(self.values)))
 
 

@@ -49,15 +49,12 @@ from exudyn.utilities import (
 )
 
 from vehicle.maneuver import Maneuver
-from vehicle.measurements import CHANNEL_NAMES, CORNERS, cardan_angles, relative_spin_angle
+from vehicle.measurements import CORNERS, cardan_angles, relative_spin_angle
 from vehicle.parameters import RigidBodyData, VehicleParameters, mirror
+from vehicle.run import SimulationError, VehicleRun
 from vehicle.tire import tire_wrench
 
 _OV = exu.OutputVariableType
-
-
-class SimulationError(RuntimeError):
-    """The simulation diverged or its Newton iteration failed; says when."""
 
 
 @dataclass(frozen=True)
@@ -117,6 +114,7 @@ class Prototype:
     dt: float = 1e-3
     options: SolverOptions = field(default_factory=SolverOptions)
     node_type: exu.NodeType = exu.NodeType.RotationEulerParameters
+    steering: Callable[[float, Prototype], float] | None = None
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.dt) and 0.0 < self.dt <= 0.01):
@@ -127,6 +125,7 @@ class Prototype:
         self._corners: list[_Corner] = []
         self._static_phase = False
         self.static_lock_force_N = float("nan")
+        self.commanded_rack: list[tuple[float, float]] = []
         self._sensors: dict[str, int] = {}
         self._build()
 
@@ -368,10 +367,10 @@ class Prototype:
         for corner in self._corners:
             if corner.name.startswith("r"):
                 on_wheel = self.mbs.CreateTorque(
-                    bodyNumber=corner.wheel, loadVector=[0.0, 0.0, 0.0], bodyFixed=True, show=False
+                    itemNumber=corner.wheel, loadVector=[0.0, 0.0, 0.0], bodyFixed=True, show=False
                 )
                 on_knuckle = self.mbs.CreateTorque(
-                    bodyNumber=corner.knuckle, loadVector=[0.0, 0.0, 0.0], bodyFixed=True, show=False
+                    itemNumber=corner.knuckle, loadVector=[0.0, 0.0, 0.0], bodyFixed=True, show=False
                 )
                 corner.drive_loads = (on_wheel, on_knuckle)
 
@@ -382,7 +381,12 @@ class Prototype:
         """
         if self._static_phase:
             t = 0.0
-        mbs.SetObjectParameter(self.rack_driver, "offset", self.maneuver.rack(t))
+        if self.steering is None or self._static_phase:
+            rack = self.maneuver.rack(t)
+        else:
+            rack = float(np.clip(self.steering(t, self), -self.params.rack.travel_m, self.params.rack.travel_m))
+            self.commanded_rack.append((t, rack))
+        mbs.SetObjectParameter(self.rack_driver, "offset", rack)
         torque = self.maneuver.torque(t)
         for corner in self._corners:
             if corner.drive_loads is not None:
@@ -415,6 +419,15 @@ class Prototype:
     # ---------------------------------------------------------------------------------
     # analysis
     # ---------------------------------------------------------------------------------
+    def chassis_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Current chassis CoM position, rotation matrix and CoM velocity (ground frame)."""
+        get = self.mbs.GetSensorValues
+        return (
+            np.asarray(get(self._sensors["com"])),
+            np.asarray(get(self._sensors["chassis_rot"])).reshape(3, 3),
+            np.asarray(get(self._sensors["com_vel"])),
+        )
+
     def degrees_of_freedom(self) -> dict[str, int]:
         """Exudyn's own count: ``ComputeSystemDegreeOfFreedom`` on the assembled system."""
         info = self.mbs.ComputeSystemDegreeOfFreedom(verbose=False)
@@ -437,10 +450,10 @@ class Prototype:
         ss.timeIntegration.newton.useModifiedNewton = self.options.modified_newton
         ss.timeIntegration.newton.relativeTolerance = self.options.newton_relative_tolerance
         ss.timeIntegration.newton.absoluteTolerance = self.options.newton_absolute_tolerance
-        ss.solutionSettings.writeSolutionToFile = False
-        ss.solutionSettings.sensorsWritePeriod = self.dt
-        ss.displayComputationTime = False
-        ss.displayStatistics = False
+        ss.solution.file.write = False
+        ss.solution.sensors.writePeriod = self.dt
+        ss.show.computationTime = False
+        ss.show.statistics = False
         return ss
 
     def _static_locks(self) -> list[int]:
@@ -504,7 +517,7 @@ class Prototype:
         self.mbs.systemData.SetODE2Coordinates(q, configuration=exu.ConfigurationType.Initial)
         self.mbs.systemData.SetODE2Coordinates_t(np.zeros_like(q), configuration=exu.ConfigurationType.Initial)
 
-    def simulate(self, t_end: float | None = None, *, static_start: bool = True) -> PrototypeRun:
+    def simulate(self, t_end: float | None = None, *, static_start: bool = True) -> VehicleRun:
         """Run the maneuver from rest; returns the recorded run.
 
         Raises
@@ -541,7 +554,7 @@ class Prototype:
     def _data(self, key: str) -> np.ndarray:
         return np.asarray(self.mbs.GetSensorStoredData(self._sensors[key]))
 
-    def _collect(self, cpu: float, wall: float, newton: int, jacobians: int, steps: int) -> PrototypeRun:
+    def _collect(self, cpu: float, wall: float, newton: int, jacobians: int, steps: int) -> VehicleRun:
         t = self._data("com")[:, 0]
         rot = self._data("chassis_rot")[:, 1:].reshape(-1, 3, 3)
         p1 = self._data("p1")[:, 1:]
@@ -558,7 +571,7 @@ class Prototype:
         channels_arr = np.column_stack(channels)
         tire_force = np.stack([-self._data(f"tire_{n}")[:, 1:4] for n in CORNERS], axis=1)
         wheel_omega = np.stack([self._data(f"wheel_omega_{n}")[:, 1:] for n in CORNERS], axis=1)
-        run = PrototypeRun(
+        run = VehicleRun(
             time=t,
             channels=channels_arr,
             com=self._data("com")[:, 1:],
@@ -570,7 +583,7 @@ class Prototype:
             tire_force=tire_force,
             wheel_angular_velocity=wheel_omega,
             rack=self._data("rack")[:, 1],
-            rack_input=np.asarray(self.maneuver.rack_m.value(t)),
+            rack_input=np.asarray(self.maneuver.rack_m.value(t)) if self.steering is None else self._data("rack")[:, 1],
             torque_input=np.asarray(self.maneuver.rear_torque_N_m.value(t)),
             dt=self.dt,
             steps=steps,
@@ -583,78 +596,6 @@ class Prototype:
         return run
 
 
-@dataclass(frozen=True)
-class PrototypeRun:
-    """A recorded prototype run: the 14 measured channels and the reference motion.
-
-    Arrays have one row per sample (t = 0 and every step). Angles in rad.
-    """
-
-    time: np.ndarray
-    channels: np.ndarray                 # (N, 14), see vehicle.measurements.CHANNEL_NAMES
-    com: np.ndarray                      # (N, 3) chassis centre of mass, ground frame
-    cardan: np.ndarray                   # (N, 3) roll, pitch, yaw (Z-Y-X Cardan)
-    chassis_rotation: np.ndarray         # (N, 3, 3)
-    com_velocity: np.ndarray             # (N, 3)
-    com_acceleration: np.ndarray         # (N, 3)
-    chassis_angular_velocity: np.ndarray  # (N, 3)
-    tire_force: np.ndarray               # (N, 4, 3) force on each wheel (fl, fr, rl, rr), ground frame
-    wheel_angular_velocity: np.ndarray   # (N, 4, 3)
-    rack: np.ndarray                     # (N,) rack displacement achieved by the driver
-    rack_input: np.ndarray               # (N,) rack displacement demanded by the maneuver
-    torque_input: np.ndarray             # (N,) torque on each rear wheel
-    dt: float
-    steps: int
-    cpu_time_s: float
-    wall_time_s: float
-    newton_iterations: int
-    jacobian_evaluations: int
-    channel_names: tuple[str, ...] = CHANNEL_NAMES
-
-    def check_finite(self) -> None:
-        """Raise :class:`SimulationError` at the first non-finite sample."""
-        for name in ("channels", "com", "cardan", "com_velocity", "tire_force"):
-            arr = getattr(self, name).reshape(len(self.time), -1)
-            bad = ~np.all(np.isfinite(arr), axis=1)
-            if bad.any():
-                i = int(np.argmax(bad))
-                raise SimulationError(f"non-finite '{name}' at t = {self.time[i]:.4f} s (step {i})")
-
-    @property
-    def speed(self) -> np.ndarray:
-        """Horizontal speed of the chassis centre of mass, m/s."""
-        return np.hypot(self.com_velocity[:, 0], self.com_velocity[:, 1])
-
-    @property
-    def lateral_acceleration(self) -> np.ndarray:
-        """CoM acceleration along the chassis y axis projected on the road, m/s^2."""
-        lateral = self.chassis_rotation[:, :, 1].copy()
-        lateral[:, 2] = 0.0
-        lateral /= np.linalg.norm(lateral, axis=1, keepdims=True)
-        return np.einsum("ij,ij->i", self.com_acceleration, lateral)
-
-    def save_npz(self, path) -> None:
-        """All arrays and scalars into one compressed ``.npz``."""
-        data = {f.name: getattr(self, f.name) for f in self.__dataclass_fields__.values()}
-        data["channel_names"] = np.asarray(self.channel_names)
-        np.savez_compressed(path, **data)
-
-    @classmethod
-    def load_npz(cls, path) -> PrototypeRun:
-        """Read a run written by :meth:`save_npz`."""
-        with np.load(path) as z:
-            kwargs = {}
-            for f in cls.__dataclass_fields__.values():
-                v = z[f.name]
-                if f.name == "channel_names":
-                    kwargs[f.name] = tuple(str(x) for x in v)
-                elif v.ndim == 0:
-                    kwargs[f.name] = v.item()
-                else:
-                    kwargs[f.name] = v
-        return cls(**kwargs)
-
-
 def simulate_prototype(
     params: VehicleParameters,
     maneuver: Maneuver,
@@ -662,7 +603,7 @@ def simulate_prototype(
     t_end: float | None = None,
     options: SolverOptions | None = None,
     on_build: Callable[[Prototype], None] | None = None,
-) -> PrototypeRun:
+) -> VehicleRun:
     """Build and run the prototype in one call."""
     proto = Prototype(params, maneuver, dt, options or SolverOptions())
     if on_build is not None:
