@@ -22,7 +22,7 @@ from vehicle.prototype import Prototype
 
 
 def _knots_text(knots: list[tuple[float, float]], per_line: int = 4) -> str:
-    items = [f"[{t:.3f}, {u:.6f}]" for t, u in knots]
+    items = [f"[{t:.3f}, {round(u, 6) + 0.0:.6f}]" for t, u in knots]
     lines = [", ".join(items[i:i + per_line]) for i in range(0, len(items), per_line)]
     return "knots = [\n    " + ",\n    ".join(lines) + ",\n]"
 
@@ -34,8 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--write", type=Path, default=None, help="maneuver file to write (default: print)")
     ap.add_argument("--t-start", type=float, default=12.5, help="driver takes over at this time, s")
     ap.add_argument("--t-stop", type=float, default=19.5, help="rack is returned to zero after this time, s")
-    ap.add_argument("--preview", type=float, default=0.8, help="preview time, s")
-    ap.add_argument("--gain", type=float, default=1.0)
+    ap.add_argument("--preview", type=float, default=0.45, help="preview time, s")
+    ap.add_argument("--gain", type=float, default=1.2, help="steering gain over pure pursuit")
     ap.add_argument("--knot-spacing", type=float, default=0.05)
     ap.add_argument("--dt", type=float, default=1e-3)
     args = ap.parse_args(argv)

@@ -548,7 +548,7 @@ class Prototype:
             )
         stats = self.mbs.sys["dynamicSolver"]
         run = self._collect(cpu, wall, int(stats.it.newtonStepsCount), int(stats.it.newtonJacobiCount),
-                            ss.timeIntegration.numberOfSteps)
+                            int(ss.timeIntegration.numberOfSteps))
         return run
 
     def _data(self, key: str) -> np.ndarray:
