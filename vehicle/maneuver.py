@@ -21,7 +21,6 @@ A maneuver file is TOML::
 
 from __future__ import annotations
 
-import tomllib
 from bisect import bisect_right
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +28,8 @@ from typing import Any
 
 import numpy as np
 from scipy.interpolate import PchipInterpolator
+
+from vehicle.toml_file import read_toml
 
 DEFAULT_MANEUVER_FILE = Path(__file__).parent / "data" / "maneuver_iso3888.toml"
 
@@ -189,10 +190,4 @@ def maneuver_from_dict(data: dict[str, Any], source: str = "") -> Maneuver:
 def load_maneuver(path: str | Path | None = None) -> Maneuver:
     """Load a maneuver file; default: acceleration plus ISO 3888-1 double lane change."""
     path = Path(path) if path is not None else DEFAULT_MANEUVER_FILE
-    if not path.is_file():
-        raise ManeuverError(f"maneuver file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ManeuverError(f"{path}: not valid TOML: {exc}") from exc
-    return maneuver_from_dict(data, source=str(path))
+    return maneuver_from_dict(read_toml(path, ManeuverError, "maneuver"), source=str(path))

@@ -12,12 +12,13 @@ shape or sign raises :class:`ParameterError` naming the key.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from vehicle.toml_file import read_toml
 
 DEFAULT_PARAMETER_FILE = Path(__file__).parent / "data" / "passat.toml"
 
@@ -345,30 +346,30 @@ def _check_left(key: str, point: Vector3) -> None:
         raise ParameterError(f"'{key}' must be a left-side point (y > 0), got {point!r}")
 
 
-def _front(t: _Table) -> McPhersonData:
-    points = {
-        name: t.vector3(name)
-        for name in (
-            "wheel_centre_m",
-            "lower_arm_front_pivot_m",
-            "lower_arm_rear_pivot_m",
-            "ball_joint_m",
-            "strut_top_m",
-            "strut_lower_m",
-            "tie_rod_inner_m",
-            "tie_rod_outer_m",
-        )
-    }
+def _left_points(t: _Table, names: tuple[str, ...]) -> dict[str, Vector3]:
+    points = {name: t.vector3(name) for name in names}
     for name, p in points.items():
         _check_left(t.key(name), p)
-    data = McPhersonData(
-        **points,
-        spin_axis=t.unit_vector("spin_axis"),
-        knuckle=_rigid_body(t.table("knuckle")),
-        wheel=_wheel(t.table("wheel")),
-        spring=_spring(t.table("spring")),
-        anti_roll_bar_N_per_m=_anti_roll_bar(t.table("anti_roll_bar")),
-    )
+    return points
+
+
+def _corner_parts(t: _Table) -> dict[str, Any]:
+    """Entries every corner has: spin axis, knuckle, wheel, spring, anti-roll bar."""
+    return {
+        "spin_axis": t.unit_vector("spin_axis"),
+        "knuckle": _rigid_body(t.table("knuckle")),
+        "wheel": _wheel(t.table("wheel")),
+        "spring": _spring(t.table("spring")),
+        "anti_roll_bar_N_per_m": _anti_roll_bar(t.table("anti_roll_bar")),
+    }
+
+
+def _front(t: _Table) -> McPhersonData:
+    points = _left_points(t, (
+        "wheel_centre_m", "lower_arm_front_pivot_m", "lower_arm_rear_pivot_m", "ball_joint_m",
+        "strut_top_m", "strut_lower_m", "tie_rod_inner_m", "tie_rod_outer_m",
+    ))
+    data = McPhersonData(**points, **_corner_parts(t))
     t.finish()
     return data
 
@@ -389,18 +390,8 @@ def _rear(t: _Table) -> MultiLinkData:
         _check_left(t.key(name), b)
         if np.linalg.norm(np.subtract(a, b)) < 1e-3:
             raise ParameterError(f"'{t.key(name)}' has coincident end points {a!r}")
-    points = {name: t.vector3(name) for name in ("wheel_centre_m", "spring_top_m", "spring_lower_m")}
-    for name, p in points.items():
-        _check_left(t.key(name), p)
-    data = MultiLinkData(
-        **pairs,
-        **points,
-        spin_axis=t.unit_vector("spin_axis"),
-        knuckle=_rigid_body(t.table("knuckle")),
-        wheel=_wheel(t.table("wheel")),
-        spring=_spring(t.table("spring")),
-        anti_roll_bar_N_per_m=_anti_roll_bar(t.table("anti_roll_bar")),
-    )
+    points = _left_points(t, ("wheel_centre_m", "spring_top_m", "spring_lower_m"))
+    data = MultiLinkData(**pairs, **points, **_corner_parts(t))
     t.finish()
     return data
 
@@ -507,13 +498,7 @@ def load_parameters(path: str | Path | None = None, *, variant: str = "prototype
         the chassis, Section 7).
     """
     path = Path(path) if path is not None else DEFAULT_PARAMETER_FILE
-    if not path.is_file():
-        raise ParameterError(f"parameter file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML: {exc}") from exc
-    params = parameters_from_dict(data, source=str(path))
+    params = parameters_from_dict(read_toml(path, ParameterError, "parameter"), source=str(path))
     if variant == "prototype":
         return params
     if variant == "model":

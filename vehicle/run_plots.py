@@ -16,6 +16,16 @@ from vehicle.measurements import CHANNEL_UNITS  # noqa: E402
 from vehicle.run import VehicleRun  # noqa: E402
 
 
+def _finish_time_panels(fig, axes, path: Path, dpi: int = 120) -> None:
+    """Grid, time label on the last panel, save and close."""
+    axes[-1].set_xlabel("time (s)")
+    for a in axes:
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
 def plot_inputs(maneuver: Maneuver, path: Path, n: int = 4581) -> None:
     """The paper's Fig. 3: rack displacement and rear-wheel torque against time."""
     t = np.linspace(0.0, maneuver.t_end_s, n)
@@ -25,12 +35,7 @@ def plot_inputs(maneuver: Maneuver, path: Path, n: int = 4581) -> None:
     a0.set_title(f"Inputs: {maneuver.name}")
     a1.plot(t, maneuver.rear_torque_N_m.value(t), color="tab:red")
     a1.set_ylabel("torque per rear wheel (N m)")
-    a1.set_xlabel("time (s)")
-    for a in (a0, a1):
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _finish_time_panels(fig, (a0, a1), path)
 
 
 def plot_path(run: VehicleRun, corners_xy: np.ndarray, lanes: tuple[Lane, ...], violation: np.ndarray,
@@ -71,12 +76,7 @@ def plot_speed_lateral(run: VehicleRun, path: Path) -> None:
     a0.legend(loc="lower right")
     a1.plot(run.time, run.lateral_acceleration, color="tab:purple")
     a1.set_ylabel("lateral acceleration (m/s$^2$)")
-    a1.set_xlabel("time (s)")
-    for a in (a0, a1):
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _finish_time_panels(fig, (a0, a1), path)
 
 
 def plot_channels(run: VehicleRun, path: Path) -> None:
