@@ -68,6 +68,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         "dof": dof["dof"],
         "dof_with_steering": dof["dof"] + 1,
         "redundant_constraints": dof["redundant_constraints"],
+        "bodies": dof["bodies"],
         "ode2_coordinates": dof["ode2_coordinates"],
         "constraints": dof["constraints"],
         "static_tire_load_sum_N": float(run.tire_force[0, :, 2].sum()),

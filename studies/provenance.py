@@ -84,6 +84,7 @@ def atomic_output(out: Path) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    tmp.chmod(0o755)
     if out.exists():
         shutil.rmtree(out)
     tmp.rename(out)

@@ -34,6 +34,8 @@ def test_dof_count_by_exudyn():
     dof = proto.degrees_of_freedom()
     assert dof["dof"] == 14
     assert dof["redundant_constraints"] == 0
+    # 10 bodies x 6 - 46 joint equations = 14
+    assert dof["bodies"] * 6 - dof["constraints"] == 14
     # releasing the kinematic steering guidance frees exactly one more DOF: the paper's 15
     proto.mbs.SetObjectParameter(proto.rack_driver, "activeConnector", False)
     assert proto.degrees_of_freedom()["dof"] == 15

@@ -18,7 +18,14 @@ same as the in-house model's):
   between the ground and each wheel whose force/torque user function evaluates it (the
   connector's arguments carry the wheel's pose and velocity, so no model query happens in
   the user function; Exudyn differentiates it numerically for the Jacobian);
-* traction/braking torque on each rear wheel about its spin axis, reacted by its knuckle.
+* traction/braking torque on each rear wheel about its spin axis, reacted by the chassis
+  (a driveline), applied by a connector chassis -> wheel.
+
+The connector user functions (tires, drive) are Python callbacks evaluated in every Newton
+iteration: they read only their own arguments (about 2 us for the tire law). Exudyn's
+symbolic user functions, which run in C++, were measured 16 times slower on this law
+(18.1 s against 1.1 s for 2 s of maneuver): their expression trees re-evaluate every
+shared sub-expression, and the tire law shares many.
 
 Time-only inputs (rack displacement, torque) are set once per step in a pre-step user
 function at the step's end time, which is exact for the implicit integrator.
@@ -52,7 +59,7 @@ from vehicle.maneuver import Maneuver
 from vehicle.measurements import CORNERS, cardan_angles, relative_spin_angle
 from vehicle.parameters import RigidBodyData, VehicleParameters, mirror
 from vehicle.run import SimulationError, VehicleRun
-from vehicle.tire import tire_wrench
+from vehicle.tire import FLOAT_MATH, tire_expressions
 
 _OV = exu.OutputVariableType
 
@@ -65,6 +72,21 @@ class SolverOptions:
     newton_relative_tolerance: float = 1e-8
     newton_absolute_tolerance: float = 1e-8
     modified_newton: bool = True
+
+
+def _column_y(rotation, sin: Callable, cos: Callable) -> tuple:
+    """Second column of ``Rx(r0) Ry(r1) Rz(r2)`` (Exudyn's Tait-Bryan xyz ``rotation``)."""
+    s0, c0 = sin(rotation[0]), cos(rotation[0])
+    s1, c1 = sin(rotation[1]), cos(rotation[1])
+    s2, c2 = sin(rotation[2]), cos(rotation[2])
+    return (-c1 * s2, c0 * c2 - s0 * s1 * s2, s0 * c2 + c0 * s1 * s2)
+
+
+@dataclass
+class _TimeInput:
+    """A time-only input, set once per step by the pre-step function."""
+
+    value: float = 0.0
 
 
 def _rotation_y_to(axis: np.ndarray) -> np.ndarray:
@@ -90,7 +112,6 @@ class _Corner:
     wheel_frame: np.ndarray
     knuckle_com: np.ndarray
     tire: int = -1
-    drive_loads: tuple[int, int] | None = None
 
 
 @dataclass
@@ -120,6 +141,7 @@ class Prototype:
         if not (np.isfinite(self.dt) and 0.0 < self.dt <= 0.01):
             raise ValueError(f"time step dt = {self.dt!r} s must be in (0, 0.01]")
         self.maneuver.check_rack_travel(self.params.rack.travel_m)
+        self._drive_torque = _TimeInput()
         self.system_container = exu.SystemContainer()
         self.mbs = self.system_container.AddSystem()
         self._corners: list[_Corner] = []
@@ -334,45 +356,49 @@ class Prototype:
 
     def _build_tire(self, corner: _Corner) -> None:
         tire = self.params.tire
-        local_axis_col = 1  # wheel body frame: local y is the spin axis
+        sin, cos = math.sin, math.cos
 
-        def force_torque(mbs, t, item, displacement, rotation, velocity, omega, k, d, rj0, rj1, offset):
-            # rotation: Tait-Bryan xyz angles of the wheel frame, A = Rx Ry Rz; column 1
-            s0, c0 = math.sin(rotation[0]), math.cos(rotation[0])
-            s1, c1 = math.sin(rotation[1]), math.cos(rotation[1])
-            s2, c2 = math.sin(rotation[2]), math.cos(rotation[2])
-            axle = (-c1 * s2, c0 * c2 - s0 * s1 * s2, s0 * c2 + c0 * s1 * s2)
-            out = tire_wrench(
-                (displacement[0], displacement[1], displacement[2]),
-                (velocity[0], velocity[1], velocity[2]),
-                axle,
-                (omega[0], omega[1], omega[2]),
-                tire,
-            )
-            f, m = out.force, out.moment
+        def wheel_wrench(mbs, t, item, displacement, rotation, velocity, omega, k, d, rj0, rj1, offset):
+            # marker 0: ground frame, so the arguments are the wheel's global pose and
+            # velocities; the wheel frame's local y is its spin axis
+            axle = _column_y(rotation, sin, cos)
+            f, m, *_ = tire_expressions(displacement, velocity, axle, omega, tire, FLOAT_MATH)
             # the connector applies minus its value to marker 1 (the wheel)
             return [-f[0], -f[1], -f[2], -m[0], -m[1], -m[2]]
 
-        assert local_axis_col == 1
         m_ground = self.mbs.AddMarker(MarkerBodyRigid(bodyNumber=self.ground, localPosition=[0.0, 0.0, 0.0]))
         m_wheel = self.mbs.AddMarker(MarkerBodyRigid(bodyNumber=corner.wheel, localPosition=[0.0, 0.0, 0.0]))
         corner.tire = self.mbs.AddObject(
             ObjectConnectorRigidBodySpringDamper(
                 markerNumbers=[m_ground, m_wheel],
-                springForceTorqueUserFunction=force_torque,
+                springForceTorqueUserFunction=wheel_wrench,
             )
         )
 
     def _build_drive(self) -> None:
+        """Torque T(t) on each rear wheel about its spin axis, -T on the chassis.
+
+        A connector chassis -> wheel whose user function returns the torque about the
+        wheel's spin axis, expressed in the chassis frame (its ``rotation`` argument is the
+        wheel's orientation relative to the chassis): the driveline reaction goes into the
+        body, as through a differential and half shafts, and the pair is exactly balanced.
+        """
+        torque = self._drive_torque
+
+        def drive(mbs, t, item, displacement, rotation, velocity, omega, k, d, rj0, rj1, offset):
+            axle = _column_y(rotation, math.sin, math.cos)
+            value = torque.value
+            return [0.0, 0.0, 0.0, -value * axle[0], -value * axle[1], -value * axle[2]]
+
         for corner in self._corners:
             if corner.name.startswith("r"):
-                on_wheel = self.mbs.CreateTorque(
-                    itemNumber=corner.wheel, loadVector=[0.0, 0.0, 0.0], bodyFixed=True, show=False
-                )
-                on_knuckle = self.mbs.CreateTorque(
-                    itemNumber=corner.knuckle, loadVector=[0.0, 0.0, 0.0], bodyFixed=True, show=False
-                )
-                corner.drive_loads = (on_wheel, on_knuckle)
+                m_chassis = self.mbs.AddMarker(MarkerBodyRigid(
+                    bodyNumber=self.chassis, localPosition=self._local(corner.centre, self._chassis_com)))
+                m_wheel = self.mbs.AddMarker(MarkerBodyRigid(bodyNumber=corner.wheel, localPosition=[0.0, 0.0, 0.0]))
+                self.mbs.AddObject(ObjectConnectorRigidBodySpringDamper(
+                    markerNumbers=[m_chassis, m_wheel],
+                    springForceTorqueUserFunction=drive,
+                ))
 
     def _pre_step(self, mbs, t: float) -> bool:
         """Set the time-only inputs at the end time ``t`` of the step being solved.
@@ -387,13 +413,7 @@ class Prototype:
             rack = float(np.clip(self.steering(t, self), -self.params.rack.travel_m, self.params.rack.travel_m))
             self.commanded_rack.append((t, rack))
         mbs.SetObjectParameter(self.rack_driver, "offset", rack)
-        torque = self.maneuver.torque(t)
-        for corner in self._corners:
-            if corner.drive_loads is not None:
-                on_wheel, on_knuckle = corner.drive_loads
-                mbs.SetLoadParameter(on_wheel, "loadVector", [0.0, torque, 0.0])
-                # knuckle frame = design axes: the spin axis in it is the wheel frame's y
-                mbs.SetLoadParameter(on_knuckle, "loadVector", list(-torque * corner.wheel_frame[:, 1]))
+        self._drive_torque.value = self.maneuver.torque(t)
         return True
 
     def _build_sensors(self) -> None:
@@ -429,14 +449,21 @@ class Prototype:
         )
 
     def degrees_of_freedom(self) -> dict[str, int]:
-        """Exudyn's own count: ``ComputeSystemDegreeOfFreedom`` on the assembled system."""
+        """Exudyn's own count: ``ComputeSystemDegreeOfFreedom`` on the assembled system.
+
+        ``constraints`` counts the joint equations only: Exudyn's algebraic equations less
+        the unused ones that generic joints reserve ("pure" AE) and less one Euler-parameter
+        normalization per rigid body, when Euler parameters are the rotation coordinates.
+        """
         info = self.mbs.ComputeSystemDegreeOfFreedom(verbose=False)
+        bodies = 2 + 2 * len(self._corners)   # chassis, rack, knuckles, wheels
+        normalizations = bodies if self.node_type == exu.NodeType.RotationEulerParameters else 0
         return {
             "dof": int(info["degreeOfFreedom"]),
             "redundant_constraints": int(info["redundantConstraints"]),
+            "bodies": bodies,
             "ode2_coordinates": int(info["nODE2"]),
-            # generic joints reserve all six equations; the unused ones are "pure" AE
-            "constraints": int(info["nAE"]) - int(info["nPureAE"]),
+            "constraints": int(info["nAE"]) - int(info["nPureAE"]) - normalizations,
         }
 
     def _settings(self, t_end: float) -> exu.SimulationSettings:

@@ -37,12 +37,19 @@ slip velocity; ``tanh`` smooths the sign of the rolling-resistance torque.
 
 The wrench acting on the wheel is returned reduced to the wheel centre:
 ``F = F_x e_x + F_y e_y + F_z n`` and ``M = c x F + T_rr e``.
+
+One implementation, two arithmetics: :func:`tire_expressions` is written against a small
+set of operations (:class:`TireMath`), so that the same source evaluates on floats
+(:func:`tire_wrench`, used by the in-house model and the tests) and builds the C++
+expression tree of Exudyn's symbolic user functions (the prototype). It is branch-free:
+the contact indicator and ``max`` replace ``if`` statements, and ``rho`` is formed from
+the slips so that no division by ``F_z`` occurs when the wheel is airborne.
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 from vehicle.parameters import TireData
 
@@ -60,12 +67,77 @@ class TireOutput(NamedTuple):
     saturation: float  # rho: > 1 when the friction ellipse scales the forces back
 
 
-_ZERO = (0.0, 0.0, 0.0)
-_AIRBORNE = TireOutput(_ZERO, _ZERO, 0.0, 0.0, 0.0, 0.0)
+class TireMath(Protocol):
+    """The operations the tire law needs besides + - * /."""
+
+    def sqrt(self, x: Any) -> Any: ...
+    def atan(self, x: Any) -> Any: ...
+    def tanh(self, x: Any) -> Any: ...
+    def maximum(self, a: Any, b: Any) -> Any: ...
+    def positive(self, x: Any) -> Any:
+        """1 where x > 0, else 0."""
+        ...
+
+
+class FloatMath:
+    """:class:`TireMath` on Python floats."""
+
+    sqrt = staticmethod(math.sqrt)
+    atan = staticmethod(math.atan)
+    tanh = staticmethod(math.tanh)
+    maximum = staticmethod(max)
+
+    @staticmethod
+    def positive(x: float) -> float:
+        return 1.0 if x > 0.0 else 0.0
+
+
+FLOAT_MATH = FloatMath()
+
+
+def tire_expressions(p, v, e, omega, tire: TireData, ops: TireMath) -> tuple:
+    """The tire law in the symbols of the module docstring, on any :class:`TireMath`.
+
+    Returns ``(F, M, F_z, kappa, alpha, rho)`` with ``F`` and ``M`` 3-tuples.
+    """
+    ex0, ey0, ez0 = e[0], e[1], e[2]
+    # e_x = (e x n) / |e x n| with n = (0, 0, 1)
+    norm_h = ops.sqrt(ey0 * ey0 + ex0 * ex0)
+    lx, ly = ey0 / norm_h, -ex0 / norm_h
+    tx, ty = -ly, lx                                    # e_y = n x e_x
+    dx, dy, dz = -ez0 * ly, ez0 * lx, ex0 * ly - ey0 * lx   # d = e x e_x
+    r_loaded = p[2] / (-dz)
+    deflection = tire.unloaded_radius_m - r_loaded
+    cx, cy, cz = r_loaded * dx, r_loaded * dy, r_loaded * dz
+    wx, wy, wz = omega[0], omega[1], omega[2]
+    vcx = v[0] + wy * cz - wz * cy                      # v_c = v + omega x c
+    vcy = v[1] + wz * cx - wx * cz
+    vcz = v[2] + wx * cy - wy * cx
+    fz = ops.positive(deflection) * ops.maximum(
+        0.0, tire.vertical_stiffness_N_per_m * deflection - tire.vertical_damping_N_s_per_m * vcz
+    )
+    forward = v[0] * lx + v[1] * ly
+    denominator = ops.sqrt(forward * forward + tire.slip_regularization_speed_m_per_s ** 2)
+    kappa = -(vcx * lx + vcy * ly) / denominator
+    alpha = ops.atan((vcx * tx + vcy * ty) / denominator)
+    cx_mu = tire.longitudinal_stiffness_per_unit_load / tire.friction_longitudinal
+    cy_mu = tire.cornering_stiffness_per_unit_load_per_rad / tire.friction_lateral
+    rho = ops.sqrt((cx_mu * kappa) ** 2 + (cy_mu * alpha) ** 2)
+    scale = fz / ops.maximum(1.0, rho)
+    fx = tire.longitudinal_stiffness_per_unit_load * kappa * scale
+    fy = -tire.cornering_stiffness_per_unit_load_per_rad * alpha * scale
+    spin = wx * ex0 + wy * ey0 + wz * ez0
+    t_rr = (-tire.rolling_resistance * fz * r_loaded
+            * ops.tanh(spin * r_loaded / tire.rolling_resistance_smoothing_m_per_s))
+    Fx, Fy, Fz = fx * lx + fy * tx, fx * ly + fy * ty, fz
+    Mx = cy * Fz - cz * Fy + t_rr * ex0                 # M = c x F + T_rr e
+    My = cz * Fx - cx * Fz + t_rr * ey0
+    Mz = cx * Fy - cy * Fx + t_rr * ez0
+    return (Fx, Fy, Fz), (Mx, My, Mz), fz, kappa, alpha, rho
 
 
 def tire_wrench(p: Vec, v: Vec, e: Vec, omega: Vec, tire: TireData) -> TireOutput:
-    """Evaluate the tire law for one wheel.
+    """Evaluate the tire law for one wheel on floats.
 
     Parameters
     ----------
@@ -83,53 +155,6 @@ def tire_wrench(p: Vec, v: Vec, e: Vec, omega: Vec, tire: TireData) -> TireOutpu
     TireOutput
         Force and moment on the wheel reduced to its centre; zero when airborne.
     """
-    ex0, ey0, ez0 = e
-    # e_x = e x n with n = (0, 0, 1)
-    hx, hy = ey0, -ex0
-    norm_h = math.sqrt(hx * hx + hy * hy)
-    if norm_h < 1e-9:
+    if e[0] * e[0] + e[1] * e[1] < 1e-18:
         raise ValueError(f"wheel spin axis {e!r} is normal to the road: tire law undefined")
-    lx, ly = hx / norm_h, hy / norm_h          # e_x (z component 0)
-    tx, ty = -ly, lx                            # e_y = n x e_x
-    # d = e x e_x
-    dx = -ez0 * ly
-    dy = ez0 * lx
-    dz = ex0 * ly - ey0 * lx
-    r_loaded = p[2] / -dz
-    deflection = tire.unloaded_radius_m - r_loaded
-    if deflection <= 0.0:
-        return _AIRBORNE
-    cx, cy, cz = r_loaded * dx, r_loaded * dy, r_loaded * dz
-    wx, wy, wz = omega
-    # v_c = v + omega x c
-    vcx = v[0] + wy * cz - wz * cy
-    vcy = v[1] + wz * cx - wx * cz
-    vcz = v[2] + wx * cy - wy * cx
-    fz = tire.vertical_stiffness_N_per_m * deflection - tire.vertical_damping_N_s_per_m * vcz
-    if fz <= 0.0:
-        return _AIRBORNE
-    forward = v[0] * lx + v[1] * ly
-    denominator = math.sqrt(forward * forward + tire.slip_regularization_speed_m_per_s ** 2)
-    slip_ratio = -(vcx * lx + vcy * ly) / denominator
-    slip_angle = math.atan((vcx * tx + vcy * ty) / denominator)
-    fx = tire.longitudinal_stiffness_per_unit_load * fz * slip_ratio
-    fy = -tire.cornering_stiffness_per_unit_load_per_rad * fz * slip_angle
-    ux = fx / (tire.friction_longitudinal * fz)
-    uy = fy / (tire.friction_lateral * fz)
-    rho = math.sqrt(ux * ux + uy * uy)
-    if rho > 1.0:
-        fx /= rho
-        fy /= rho
-    spin = wx * ex0 + wy * ey0 + wz * ez0
-    t_rr = (
-        -tire.rolling_resistance * fz * r_loaded
-        * math.tanh(spin * r_loaded / tire.rolling_resistance_smoothing_m_per_s)
-    )
-    Fx = fx * lx + fy * tx
-    Fy = fx * ly + fy * ty
-    Fz = fz
-    # M = c x F + T_rr e
-    Mx = cy * Fz - cz * Fy + t_rr * ex0
-    My = cz * Fx - cx * Fz + t_rr * ey0
-    Mz = cx * Fy - cy * Fx + t_rr * ez0
-    return TireOutput((Fx, Fy, Fz), (Mx, My, Mz), fz, slip_ratio, slip_angle, rho)
+    return TireOutput(*tire_expressions(p, v, e, omega, tire, FLOAT_MATH))
