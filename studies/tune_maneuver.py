@@ -35,7 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--t-start", type=float, default=12.5, help="driver takes over at this time, s")
     ap.add_argument("--t-stop", type=float, default=19.5, help="rack is returned to zero after this time, s")
     ap.add_argument("--preview", type=float, default=0.45, help="preview time, s")
-    ap.add_argument("--gain", type=float, default=1.2, help="steering gain over pure pursuit")
+    ap.add_argument("--gain", type=float, default=1.35, help="steering gain over pure pursuit")
+    ap.add_argument("--offset", type=float, default=3.5, help="lateral offset of the reference path, m")
     ap.add_argument("--knot-spacing", type=float, default=0.05)
     ap.add_argument("--dt", type=float, default=1e-3)
     args = ap.parse_args(argv)
@@ -46,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"{args.maneuver}: needs [course] start_x_m")
     start = maneuver.course_start_x_m
     driver = PurePursuitDriver(
-        path=lambda x: reference_path(x, start),
+        path=lambda x: reference_path(x, start, offset_m=args.offset),
         wheelbase_m=params.wheelbase_m,
         steer_per_rack_rad_per_m=steer_per_rack(params),
         t_start=args.t_start,

@@ -52,15 +52,16 @@ def iso3888_lanes(start_x_m: float, vehicle_width_m: float) -> tuple[Lane, ...]:
 
 
 def reference_path(
-    x: np.ndarray, start_x_m: float, *, first: tuple[float, float] = (8.0, 50.0),
-    second: tuple[float, float] = (64.0, 104.0), offset_m: float = 3.4,
+    x: np.ndarray, start_x_m: float, *, first: tuple[float, float] = (10.0, 52.0),
+    second: tuple[float, float] = (62.0, 104.0), offset_m: float = 3.5,
 ) -> np.ndarray:
     """A smooth centre-of-mass path through the course, for the tuning driver.
 
     Quintic transitions to ``offset_m`` over ``first`` and back over ``second`` (metres
-    from the course start). The defaults were chosen so that a body following the path
-    exactly, heading along its tangent, keeps 0.1 m from every lane boundary with the
-    least peak curvature (7.5 m/s^2 at 24.8 m/s).
+    from the course start). The defaults maximize the clearance, 0.15 m from every lane
+    boundary, of a body that follows the path exactly, heading along its tangent, among
+    paths whose lateral acceleration stays below 7 m/s^2 at 24.7 m/s (a grid search over
+    transition ends in 2 m steps and offsets of 3.3-3.5 m).
     """
     x = np.asarray(x, dtype=float) - start_x_m
 

@@ -34,8 +34,17 @@ class ParameterError(ValueError):
 
 
 def mirror(point: Vector3) -> Vector3:
-    """Mirror a left-side design-frame point or axis onto the right side (y -> -y)."""
+    """Mirror a left-side design-frame point onto the right side (y -> -y)."""
     return (point[0], -point[1], point[2])
+
+
+def mirror_axis(axis: Vector3) -> Vector3:
+    """Mirror an axis (an axial vector, such as a spin axis) onto the right side.
+
+    The mirrored line, pointing the same way across the car as on the left: a wheel that
+    spins positively about its axis rolls forward on both sides.
+    """
+    return (-axis[0], axis[1], -axis[2])
 
 
 # --------------------------------------------------------------------------------------

@@ -57,7 +57,7 @@ from exudyn.utilities import (
 
 from vehicle.maneuver import Maneuver
 from vehicle.measurements import CORNERS, cardan_angles, relative_spin_angle
-from vehicle.parameters import RigidBodyData, VehicleParameters, mirror
+from vehicle.parameters import RigidBodyData, VehicleParameters, mirror, mirror_axis
 from vehicle.run import SimulationError, VehicleRun
 from vehicle.tire import FLOAT_MATH, tire_expressions
 
@@ -97,6 +97,8 @@ def _rotation_y_to(axis: np.ndarray) -> np.ndarray:
     v = np.cross(ey, a)
     s, c = np.linalg.norm(v), float(ey @ a)
     if s < 1e-14:
+        if c < 0.0:
+            raise ValueError(f"axis {axis!r} is antiparallel to e_y: give it with a positive y component")
         return np.eye(3)
     k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]]) / s
     return np.eye(3) + s * k + (1 - c) * k @ k
@@ -224,7 +226,7 @@ class Prototype:
         return np.asarray(point if side == "l" else mirror(point), dtype=float)
 
     def _wheel_body(self, name: str, corner_data, side: str) -> tuple[int, np.ndarray]:
-        axis = self._side(corner_data.spin_axis, side)
+        axis = np.asarray(corner_data.spin_axis if side == "l" else mirror_axis(corner_data.spin_axis))
         frame = _rotation_y_to(axis)
         w = corner_data.wheel
         inertia = RigidBodyInertia(
