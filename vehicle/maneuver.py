@@ -99,6 +99,18 @@ class SmoothProfile:
         rate = ((6 * s2 - 6 * s) * u0 + (-6 * s2 + 6 * s) * u1) / h + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1
         return value, rate
 
+    def second_derivative(self, t: float) -> float:
+        """``d2u/dt2`` (piecewise linear; zero outside the knots)."""
+        times = self.times
+        if t <= times[0] or t >= times[-1]:
+            return 0.0
+        i = bisect_right(times, t) - 1
+        h = times[i + 1] - times[i]
+        s = (t - times[i]) / h
+        u0, u1 = self.values[i], self.values[i + 1]
+        m0, m1 = self.slopes[i], self.slopes[i + 1]
+        return ((12 * s - 6) * (u0 - u1)) / h**2 + ((6 * s - 4) * m0 + (6 * s - 2) * m1) / h
+
     def value(self, t: float | np.ndarray) -> float | np.ndarray:
         """``u(t)``."""
         if np.ndim(t) == 0:

@@ -55,6 +55,7 @@ from exudyn.utilities import (
     SensorObject,
 )
 
+from vehicle.frames import frame_with_y_axis
 from vehicle.maneuver import Maneuver
 from vehicle.measurements import CORNERS, cardan_angles, relative_spin_angle
 from vehicle.parameters import RigidBodyData, VehicleParameters, mirror, mirror_axis
@@ -87,21 +88,6 @@ class _TimeInput:
     """A time-only input, set once per step by the pre-step function."""
 
     value: float = 0.0
-
-
-def _rotation_y_to(axis: np.ndarray) -> np.ndarray:
-    """Smallest rotation that takes e_y onto ``axis`` (the body frame of a wheel)."""
-    a = np.asarray(axis, dtype=float)
-    a = a / np.linalg.norm(a)
-    ey = np.array([0.0, 1.0, 0.0])
-    v = np.cross(ey, a)
-    s, c = np.linalg.norm(v), float(ey @ a)
-    if s < 1e-14:
-        if c < 0.0:
-            raise ValueError(f"axis {axis!r} is antiparallel to e_y: give it with a positive y component")
-        return np.eye(3)
-    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]]) / s
-    return np.eye(3) + s * k + (1 - c) * k @ k
 
 
 @dataclass
@@ -227,7 +213,7 @@ class Prototype:
 
     def _wheel_body(self, name: str, corner_data, side: str) -> tuple[int, np.ndarray]:
         axis = np.asarray(corner_data.spin_axis if side == "l" else mirror_axis(corner_data.spin_axis))
-        frame = _rotation_y_to(axis)
+        frame = frame_with_y_axis(axis)
         w = corner_data.wheel
         inertia = RigidBodyInertia(
             mass=w.mass_kg,
@@ -300,7 +286,7 @@ class Prototype:
         # strut: the chassis top mount stays on the knuckle's strut axis (x, y of J0 locked)
         axis = pt["strut_top_m"] - pt["strut_lower_m"]
         axis /= np.linalg.norm(axis)
-        strut_frame = _rotation_y_to(axis) @ np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+        strut_frame = frame_with_y_axis(axis) @ np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
         assert np.allclose(strut_frame[:, 2], axis)
         self.mbs.CreateGenericJoint(
             itemNumbers=[knuckle, self.chassis],

@@ -1,0 +1,117 @@
+"""Applied-force elements Q(q, qd, t) in natural coordinates.
+
+Every point or direction is a :class:`~observer.coordinates.Linear3` ``C q + c0``, so a
+force f at it contributes ``C^T f`` (for each term ``(coef, start)``:
+``Q[start:start+3] += coef f``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from observer.bodies import NaturalBody
+from observer.coordinates import Linear3
+from vehicle.tire import tire_wrench
+from vehicle.parameters import TireData
+
+
+def add_at(qforce: np.ndarray, point: Linear3, force: np.ndarray) -> None:
+    """``Q += C^T force`` for the point expression ``C q + c0``."""
+    for coef, start in point.terms:
+        qforce[start:start + 3] += coef * force
+
+
+@dataclass(frozen=True)
+class PointSpringDamper:
+    """Linear spring with preload and damper between two points.
+
+    Axial force, positive in compression: ``F = preload + k (L0 - L) - d dL/dt``; it
+    pushes ``a`` away from ``b``.
+    """
+
+    a: Linear3
+    b: Linear3
+    stiffness: float
+    damping: float
+    preload: float
+    length0: float
+
+    def length(self, q: np.ndarray) -> float:
+        return float(np.linalg.norm(self.a.value(q) - self.b.value(q)))
+
+    def add_to(self, qforce: np.ndarray, q: np.ndarray, qd: np.ndarray, t: float) -> None:
+        d = self.a.value(q) - self.b.value(q)
+        length = float(np.linalg.norm(d))
+        unit = d / length
+        rate = float(unit @ (self.a.rate(qd) - self.b.rate(qd)))
+        force = self.preload + self.stiffness * (self.length0 - length) - self.damping * rate
+        add_at(qforce, self.a, force * unit)
+        add_at(qforce, self.b, -force * unit)
+
+
+@dataclass(frozen=True)
+class TravelDifferenceSpring:
+    """Anti-roll bar: ``V = k/2 (u_l - u_r)^2`` with ``u = (p_knuckle - p_chassis) . axis``.
+
+    ``axis`` is a chassis-fixed direction; each travel is zero at design.
+    """
+
+    left: tuple[Linear3, Linear3]     # (knuckle point, chassis point)
+    right: tuple[Linear3, Linear3]
+    axis: Linear3
+    stiffness: float
+
+    def _travel(self, pair: tuple[Linear3, Linear3], q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        d = pair[0].value(q) - pair[1].value(q)
+        axis = self.axis.value(q)
+        return float(d @ axis), d, axis
+
+    def add_to(self, qforce: np.ndarray, q: np.ndarray, qd: np.ndarray, t: float) -> None:
+        ul, dl, axis = self._travel(self.left, q)
+        ur, dr, _ = self._travel(self.right, q)
+        f = -self.stiffness * (ul - ur)       # generalized force on (u_l - u_r)
+        # du/dq: through the points (axis) and through the axis (d)
+        add_at(qforce, self.left[0], f * axis)
+        add_at(qforce, self.left[1], -f * axis)
+        add_at(qforce, self.right[0], -f * axis)
+        add_at(qforce, self.right[1], f * axis)
+        add_at(qforce, self.axis, f * (dl - dr))
+
+
+@dataclass(frozen=True)
+class WheelTire:
+    """The tire law of :mod:`vehicle.tire` on a wheel whose basis origin is its centre."""
+
+    wheel: NaturalBody
+    spin_axis_block: int
+    tire: TireData
+
+    def evaluate(self, q: np.ndarray, qd: np.ndarray):
+        o, e = self.wheel.origin, self.spin_axis_block
+        omega = self.wheel.angular_velocity(q, qd)
+        return tire_wrench(tuple(q[o:o + 3]), tuple(qd[o:o + 3]), tuple(q[e:e + 3]), tuple(omega), self.tire)
+
+    def add_to(self, qforce: np.ndarray, q: np.ndarray, qd: np.ndarray, t: float) -> None:
+        out = self.evaluate(q, qd)
+        o = self.wheel.origin
+        qforce[o:o + 3] += out.force
+        self.wheel.add_torque(qforce, q, np.asarray(out.moment))
+
+
+@dataclass(frozen=True)
+class AxleTorque:
+    """Torque ``T(t)`` on ``body`` about the unit vector ``axis``, ``-T`` on ``reaction``."""
+
+    body: NaturalBody
+    reaction: NaturalBody | None
+    axis_block: int
+    torque: Callable[[float], float]
+
+    def add_to(self, qforce: np.ndarray, q: np.ndarray, qd: np.ndarray, t: float) -> None:
+        vector = self.torque(t) * q[self.axis_block:self.axis_block + 3]
+        self.body.add_torque(qforce, q, vector)
+        if self.reaction is not None:
+            self.reaction.add_torque(qforce, q, -vector)

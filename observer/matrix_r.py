@@ -1,0 +1,150 @@
+"""The matrix-R method (paper Eqs. 3-7): independent coordinates z of a natural-coordinate
+system, and the kinematic problems that express q, qd and qdd through them.
+
+With the independent coordinates ``z = q[iz]`` and the dependent ``q_d = q[id]``:
+
+* position problem: Newton-Raphson on ``Phi(q, t) = 0`` for q_d at fixed z;
+* velocity problem, Eq. (4) plus the rheonomic term: ``qd = R zd + S`` with
+  ``R[iz] = I``, ``R[id] = -Phi_d^{-1} Phi_z``, ``S[id] = -Phi_d^{-1} Phi_t``;
+* acceleration, Eq. (5): ``qdd = R zdd + c`` with ``c = dR/dt zd + dS/dt``,
+  ``c[id] = -Phi_d^{-1} (dPhi_q/dt qd + Phi_tt)``;
+* Eq. (6): ``Mbar = R^T M R``, ``Qbar = R^T (Q - M c)``, ``Mbar zdd = Qbar``.
+
+Redundant constraints: when ``Phi_q`` has fewer independent rows than equations, the
+dependent block is solved in the least-squares sense with an SVD (numpy ``lstsq``),
+which satisfies the consistent redundant equations exactly; otherwise with an LU
+factorization.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as la
+
+from observer.multibody import MultibodySystem
+
+
+class PositionProblemError(RuntimeError):
+    """The position problem did not converge: names the residual and coordinates."""
+
+
+@dataclass
+class KinematicState:
+    """q, qd, c and R at one configuration (all that the dynamics need)."""
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+    c: np.ndarray          # qdd = R zdd + c
+    r: np.ndarray          # (n, n_i)
+    position_iterations: int
+
+
+@dataclass
+class MatrixR:
+    """Independent coordinates and the kinematic solvers of a :class:`MultibodySystem`."""
+
+    system: MultibodySystem
+    independent: tuple[int, ...]
+    tol: float = 1e-11
+    max_iter: int = 20
+    counters: dict[str, int] = field(default_factory=lambda: {
+        "position_solves": 0, "position_iterations": 0, "factorizations": 0})
+
+    def __post_init__(self) -> None:
+        n = self.system.n
+        self.iz = np.asarray(self.independent, dtype=int)
+        if len(set(self.iz.tolist())) != len(self.iz) or self.iz.min() < 0 or self.iz.max() >= n:
+            raise ValueError(f"independent coordinates {self.independent} are not distinct indices below {n}")
+        self.id = np.setdiff1d(np.arange(n), self.iz)
+        q0 = self.system.coordinates.initial_vector()
+        jac = self.system.phi_q(q0)
+        rank = np.linalg.matrix_rank(jac)
+        self.redundant = jac.shape[0] - rank
+        dof = n - rank
+        if dof != len(self.iz):
+            raise ValueError(
+                f"the system has {dof} degrees of freedom at its initial configuration but "
+                f"{len(self.iz)} independent coordinates were chosen"
+            )
+
+    @property
+    def n_independent(self) -> int:
+        return len(self.iz)
+
+    # ---------------------------------------------------------------- linear algebra
+    def _factor(self, phi_d: np.ndarray):
+        self.counters["factorizations"] += 1
+        if self.redundant:
+            return ("lstsq", phi_d)
+        lu = la.lu_factor(phi_d, check_finite=False)
+        return ("lu", lu)
+
+    @staticmethod
+    def _solve(factor, rhs: np.ndarray) -> np.ndarray:
+        kind, data = factor
+        if kind == "lu":
+            return la.lu_solve(data, rhs, check_finite=False)
+        return np.linalg.lstsq(data, rhs, rcond=None)[0]
+
+    # ---------------------------------------------------------------- problems
+    def solve_position(self, q_guess: np.ndarray, z: np.ndarray, t: float) -> tuple[np.ndarray, int]:
+        """q with ``q[iz] = z`` and ``Phi(q, t) = 0``, from a guess of the dependent part."""
+        q = q_guess.copy()
+        q[self.iz] = z
+        self.counters["position_solves"] += 1
+        for it in range(self.max_iter + 1):
+            phi = self.system.phi(q, t)
+            err = float(np.max(np.abs(phi)))
+            if err < self.tol:
+                self.counters["position_iterations"] += it
+                return q, it
+            if not np.isfinite(err) or it == self.max_iter:
+                break
+            jac = self.system.phi_q(q)
+            dq = self._solve(self._factor(jac[:, self.id]), -phi)
+            q[self.id] += dq
+        worst = int(np.argmax(np.abs(phi)))
+        raise PositionProblemError(
+            f"position problem did not converge at t = {t:.6f} s: max |Phi| = {err:.3e} in "
+            f"constraint '{self.system.constraint_labels[worst]}'; independent coordinates "
+            f"{dict(zip((self.system.coordinates.names[i] for i in self.iz), np.round(z, 6)))}"
+        )
+
+    def kinematics(self, q_guess: np.ndarray, z: np.ndarray, zd: np.ndarray, t: float) -> KinematicState:
+        """Position, velocity and acceleration problems at (z, zd, t)."""
+        q, iterations = self.solve_position(q_guess, z, t)
+        jac = self.system.phi_q(q)
+        factor = self._factor(jac[:, self.id])
+        n, ni = self.system.n, self.n_independent
+        r = np.zeros((n, ni))
+        r[self.iz, np.arange(ni)] = 1.0
+        rhs = np.column_stack([-jac[:, self.iz], -self.system.phi_t(t)])
+        sol = self._solve(factor, rhs)
+        r[self.id] = sol[:, :ni]
+        qd = r @ zd
+        qd[self.id] += sol[:, ni]
+        c = np.zeros(n)
+        c[self.id] = self._solve(factor, -self.system.acceleration_term(q, qd, t))
+        return KinematicState(t, q, qd, c, r, iterations)
+
+    def projected(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. (6): ``Mbar = R^T M R`` and ``Qbar = R^T (Q - M c)``."""
+        m = self.system.mass
+        mr = m @ state.r
+        mbar = state.r.T @ mr
+        qbar = state.r.T @ (self.system.applied_forces(state.q, state.qd, state.t) - m @ state.c)
+        return mbar, qbar
+
+    def accelerations(self, state: KinematicState) -> np.ndarray:
+        """Eq. (6): ``zdd = Mbar^{-1} Qbar``; a singular Mbar raises."""
+        mbar, qbar = self.projected(state)
+        try:
+            chol = la.cho_factor(mbar, check_finite=False)
+        except la.LinAlgError as exc:
+            raise np.linalg.LinAlgError(
+                f"projected mass matrix R^T M R is singular or not positive definite at t = {state.t:.6f} s"
+            ) from exc
+        return la.cho_solve(chol, qbar, check_finite=False)

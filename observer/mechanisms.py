@@ -1,0 +1,116 @@
+"""Small mechanisms with known answers, built with the natural-coordinate library.
+
+* :func:`pendulum`: a bar swinging about a ground-fixed horizontal axis; independent
+  coordinate: its angle (a relative-angle coordinate);
+* :func:`four_bar`: the planar four-bar of the paper's refs. [2, 3] (crank, coupler,
+  rocker, with a spring-damper), modelled spatially with revolute joints, which makes some
+  constraints redundant (the rank-robust path of :class:`~observer.matrix_r.MatrixR`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from observer.bodies import NaturalBody
+from observer.coordinates import block, constant
+from observer.forces import PointSpringDamper
+from observer.matrix_r import MatrixR
+from observer.multibody import MultibodySystem
+
+EX, EY, EZ = np.eye(3)
+
+
+def _add_bar(system: MultibodySystem, name: str, origin, angle: float, length: float, mass: float) -> NaturalBody:
+    """A slender bar in the x-z plane: basis at one end, v1 along it, v2 = y."""
+    c, s = np.cos(angle), np.sin(angle)
+    v1 = np.array([c, 0.0, s])
+    v3 = np.cross(v1, EY)
+    coords = system.coordinates
+    o = coords.add_vector(f"{name}.r0", origin)
+    a1 = coords.add_vector(f"{name}.v1", v1)
+    a2 = coords.add_vector(f"{name}.v2", EY)
+    a3 = coords.add_vector(f"{name}.v3", v3)
+    j = mass * length**2 / 12.0
+    body = NaturalBody(name, o, (a1, a2, a3), mass, (0.5 * length, 0.0, 0.0),
+                       ((1e-6 * j, 0, 0), (0, j, 0), (0, 0, j)))
+    system.bodies.append(body)
+    return body
+
+
+def _rigid(system: MultibodySystem, body: NaturalBody) -> None:
+    quad = system.quadratic
+    v = [block(s) for s in body.axes]
+    for i in range(3):
+        quad.dot(f"{body.name}: |v{i + 1}| = 1", v[i], v[i], 1.0)
+    for i, j in ((0, 1), (1, 2), (0, 2)):
+        quad.dot(f"{body.name}: v{i + 1}.v{j + 1} = 0", v[i], v[j], 0.0)
+
+
+def _axis_y(system: MultibodySystem, body: NaturalBody) -> None:
+    """v2 stays along the ground y axis (with |v2| = 1: two equations)."""
+    v2 = block(body.axes[1])
+    system.quadratic.dot(f"{body.name}: v2.x = 0", v2, constant(EX), 0.0)
+    system.quadratic.dot(f"{body.name}: v2.z = 0", v2, constant(EZ), 0.0)
+
+
+def _pin(system: MultibodySystem, label: str, a, b) -> None:
+    """Shared point: three linear equations ``a - b = 0``."""
+    for k, e in enumerate((EX, EY, EZ)):
+        system.quadratic.dot(f"{label} ({'xyz'[k]})", a - b, constant(e), 0.0)
+
+
+@dataclass(frozen=True)
+class Mechanism:
+    system: MultibodySystem
+    kinematics: MatrixR
+    bodies: dict[str, NaturalBody]
+
+
+def pendulum(length: float = 1.0, mass: float = 2.0, angle0: float = -0.5, g: float = 9.81) -> Mechanism:
+    """A bar pinned at the origin, angle from +x about +y... measured as ``theta``.
+
+    With the bar's axis ``v1 = cos(theta) e_x - sin(theta) e_z`` the independent coordinate
+    theta is the angle below the horizontal (gravity along -z).
+    """
+    system = MultibodySystem(gravity=(0.0, 0.0, -g))
+    bar = _add_bar(system, "bar", (0.0, 0.0, 0.0), -angle0, length, mass)
+    theta = system.coordinates.add_scalar("theta", angle0)
+    system.start_constraints()
+    _rigid(system, bar)
+    _axis_y(system, bar)
+    _pin(system, "pivot", bar.point((0, 0, 0)), constant((0, 0, 0)))
+    system.angles.add("theta", block(bar.axes[0]), constant(EX), constant(EZ), theta)
+    system.build()
+    return Mechanism(system, MatrixR(system, (theta,)), {"bar": bar})
+
+
+def four_bar(spring: bool = True) -> Mechanism:
+    """Crank 1 m, coupler 2.236 m, rocker 1 m, ground 2 m (the refs. [2, 3] layout), crank
+    angle as independent coordinate; a spring-damper from the ground to the coupler."""
+    system = MultibodySystem(gravity=(0.0, 0.0, -9.81))
+    a0, b0 = np.array([0.0, 0.0, 0.0]), np.array([2.0, 0.0, 0.0])
+    crank_angle = np.pi / 2
+    a = a0 + np.array([np.cos(crank_angle), 0, np.sin(crank_angle)])
+    b = np.array([2.0, 0.0, 1.0])     # rocker vertical: coupler horizontal a -> b, length 2
+    crank = _add_bar(system, "crank", a0, crank_angle, 1.0, 1.0)
+    coupler = _add_bar(system, "coupler", a, 0.0, float(np.linalg.norm(b - a)), 2.0)
+    rocker = _add_bar(system, "rocker", b0, np.pi / 2, 1.0, 1.0)
+    theta = system.coordinates.add_scalar("theta", crank_angle)
+    system.start_constraints()
+    for body in (crank, coupler, rocker):
+        _rigid(system, body)
+        _axis_y(system, body)
+    _pin(system, "A0", crank.point((0, 0, 0)), constant(a0))
+    _pin(system, "B0", rocker.point((0, 0, 0)), constant(b0))
+    _pin(system, "A", coupler.point((0, 0, 0)), crank.point((1.0, 0, 0)))
+    _pin(system, "B", coupler.point((2.0, 0, 0)), rocker.point((1.0, 0, 0)))
+    # crank angle measured from +x towards +z: v1 = cos(theta) e_x + sin(theta) e_z
+    system.angles.add("theta", block(crank.axes[0]), constant(EX), constant(-EZ), theta)
+    if spring:
+        system.forces.append(PointSpringDamper(
+            coupler.point((1.0, 0, 0)), constant((1.0, 0.0, -1.0)), stiffness=50.0, damping=2.0,
+            preload=0.0, length0=2.0))
+    system.build()
+    return Mechanism(system, MatrixR(system, (theta,)), {"crank": crank, "coupler": coupler, "rocker": rocker})

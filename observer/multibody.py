@@ -1,0 +1,96 @@
+"""A multibody system in natural coordinates: Eq. (3) of the paper.
+
+``M qdd + Phi_q^T lambda = Q``, ``Phi(q, t) = 0``, with M the constant mass matrix of the
+bodies, Phi the stacked quadratic and angle constraints, and Q the applied forces of the
+force elements (gravity, springs, dampers, bars, tires, torques).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from observer.bodies import NaturalBody
+from observer.constraints import AngleConstraints, QuadraticConstraints
+from observer.coordinates import CoordinateVector
+
+
+class ForceElement(Protocol):
+    """Anything that adds generalized forces ``Q(q, qd, t)``."""
+
+    def add_to(self, qforce: np.ndarray, q: np.ndarray, qd: np.ndarray, t: float) -> None: ...
+
+
+@dataclass
+class MultibodySystem:
+    """Coordinates, bodies, constraints and forces; build once, then evaluate."""
+
+    coordinates: CoordinateVector = field(default_factory=CoordinateVector)
+    bodies: list[NaturalBody] = field(default_factory=list)
+    forces: list[ForceElement] = field(default_factory=list)
+    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    quadratic: QuadraticConstraints | None = None
+    angles: AngleConstraints | None = None
+
+    def start_constraints(self) -> None:
+        """Fix the coordinate count and open the constraint stacks."""
+        n = self.coordinates.size
+        self.quadratic = QuadraticConstraints(n)
+        self.angles = AngleConstraints(n)
+
+    def build(self) -> None:
+        """Freeze: sparse constraint matrices, constant mass matrix and gravity forces."""
+        n = self.coordinates.size
+        if self.quadratic is None:
+            self.start_constraints()
+        self.quadratic.build()
+        self.mass = np.zeros((n, n))
+        eye = np.eye(3)
+        self.gravity_force = np.zeros(n)
+        g = np.asarray(self.gravity, dtype=float)
+        for body in self.bodies:
+            blocks = body.mass_blocks()
+            for i, si in enumerate(body.blocks):
+                for j, sj in enumerate(body.blocks):
+                    self.mass[si:si + 3, sj:sj + 3] += blocks[i, j] * eye
+                # gravity: the body's weight at its CoM, M_body @ [g, 0, 0, 0]
+                self.gravity_force[si:si + 3] += blocks[i, 0] * g
+
+    @property
+    def n(self) -> int:
+        return self.coordinates.size
+
+    @property
+    def constraint_count(self) -> int:
+        return self.quadratic.size + self.angles.size
+
+    @property
+    def constraint_labels(self) -> list[str]:
+        return self.quadratic.labels + self.angles.labels
+
+    def phi(self, q: np.ndarray, t: float) -> np.ndarray:
+        """Phi(q, t)."""
+        return np.concatenate([self.quadratic.phi(q, t), self.angles.phi(q)])
+
+    def phi_q(self, q: np.ndarray) -> np.ndarray:
+        """Phi_q (dense)."""
+        return np.vstack([self.quadratic.jacobian(q), self.angles.jacobian(q)])
+
+    def phi_t(self, t: float) -> np.ndarray:
+        """dPhi/dt at fixed q."""
+        return np.concatenate([self.quadratic.phi_t(t), np.zeros(self.angles.size)])
+
+    def acceleration_term(self, q: np.ndarray, qd: np.ndarray, t: float) -> np.ndarray:
+        """``dPhi_q/dt qd + Phi_tt``: ``Phi_q qdd = -acceleration_term``."""
+        return np.concatenate([
+            self.quadratic.acceleration_term(qd, t), self.angles.acceleration_term(q, qd)
+        ])
+
+    def applied_forces(self, q: np.ndarray, qd: np.ndarray, t: float) -> np.ndarray:
+        """Q(q, qd, t): gravity plus every force element."""
+        qforce = self.gravity_force.copy()
+        for element in self.forces:
+            element.add_to(qforce, q, qd, t)
+        return qforce
