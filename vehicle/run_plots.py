@@ -92,3 +92,74 @@ def plot_channels(run: VehicleRun, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+_STYLES = ("-", "--", ":", "-.")
+
+
+def plot_channel_overlay(runs: dict[str, VehicleRun], path: Path) -> None:
+    """The 14 measured channels of several runs, overlaid, one panel each."""
+    fig, axes = plt.subplots(5, 3, figsize=(11, 11), sharex=True)
+    first = next(iter(runs.values()))
+    for k, (ax, name) in enumerate(zip(axes.flat, first.channel_names)):
+        for (label, run), style in zip(runs.items(), _STYLES):
+            ax.plot(run.time, run.channels[:, k], style, lw=1.0, label=label)
+        ax.set_title(f"{name} ({CHANNEL_UNITS[name]})", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes.flat[0].legend(fontsize=8)
+    axes.flat[-1].axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+BODY_QUANTITIES = (
+    ("com_x", "CoM x (m)"), ("com_y", "CoM y (m)"), ("com_z", "CoM z (m)"),
+    ("roll", "roll (deg)"), ("pitch", "pitch (deg)"), ("yaw", "yaw (deg)"),
+)
+
+
+def body_quantities(run: VehicleRun) -> dict[str, np.ndarray]:
+    """The six quantities of the paper's Fig. 4: CoM coordinates (m), Cardan angles (deg)."""
+    deg = np.degrees(run.cardan)
+    return {"com_x": run.com[:, 0], "com_y": run.com[:, 1], "com_z": run.com[:, 2],
+            "roll": deg[:, 0], "pitch": deg[:, 1], "yaw": deg[:, 2]}
+
+
+def plot_body_overlay(runs: dict[str, VehicleRun], path: Path, title: str = "") -> None:
+    """Chassis CoM coordinates and Cardan angles of several runs (the paper's Fig. 4)."""
+    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
+    values = {label: body_quantities(run) for label, run in runs.items()}
+    for ax, (key, label) in zip(axes.T.flat, BODY_QUANTITIES):
+        for (name, run), style in zip(runs.items(), _STYLES):
+            ax.plot(run.time, values[name][key], style, lw=1.0, label=name)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_differences(reference: VehicleRun, other: VehicleRun, path: Path, title: str) -> None:
+    """``other - reference`` for the six body quantities."""
+    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
+    ref, oth = body_quantities(reference), body_quantities(other)
+    for ax, (key, label) in zip(axes.T.flat, BODY_QUANTITIES):
+        unit = "mm" if key.startswith("com") else "deg"
+        scale = 1e3 if unit == "mm" else 1.0
+        ax.plot(reference.time, scale * (oth[key] - ref[key]), lw=0.9)
+        ax.set_ylabel(f"diff {key} ({unit})")
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

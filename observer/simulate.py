@@ -1,0 +1,121 @@
+"""Run the in-house car model (the paper's "model") and record it as a VehicleRun."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from observer.car import CarModel, build_car
+from observer.integrator import NewtonError, TrapezoidalIntegrator
+from observer.matrix_r import KinematicState, PositionProblemError
+from observer.statics import static_equilibrium
+from vehicle.maneuver import Maneuver
+from vehicle.measurements import cardan_angles
+from vehicle.parameters import VehicleParameters
+from vehicle.run import SimulationError, VehicleRun
+
+#: z indices solved by the static equilibrium: p1_z, v1_z, v2_z and the four distances;
+#: road-plane position, yaw and wheel angles are neutral at rest.
+STATIC_FREE = (2, 4, 5, 6, 7, 8, 9)
+
+
+def model_static_state(car: CarModel, z_guess: np.ndarray | None = None) -> np.ndarray:
+    """Independent coordinates of the car at rest on flat ground."""
+    q0 = car.system.coordinates.initial_vector()
+    z = q0[car.kinematics.iz] if z_guess is None else np.asarray(z_guess, dtype=float)
+    state, _ = static_equilibrium(car.kinematics, z, STATIC_FREE)
+    return state.q[car.kinematics.iz]
+
+
+class _Recorder:
+    """Collects the VehicleRun arrays from kinematic states."""
+
+    def __init__(self, car: CarModel, steps: int) -> None:
+        self.car = car
+        n = steps + 1
+        self.time = np.empty(n)
+        self.channels = np.empty((n, 14))
+        self.com = np.empty((n, 3))
+        self.rot = np.empty((n, 3, 3))
+        self.com_vel = np.empty((n, 3))
+        self.com_acc = np.empty((n, 3))
+        self.omega = np.empty((n, 3))
+        self.tire = np.empty((n, 4, 3))
+        self.wheel_omega = np.empty((n, 4, 3))
+        self.rack = np.empty(n)
+        self.k = 0
+
+    def record(self, state: KinematicState, z: np.ndarray, zdd: np.ndarray) -> None:
+        car, k = self.car, self.k
+        q, qd = state.q, state.qd
+        qdd = state.r @ zdd + state.c
+        chassis = car.chassis
+        o, axes = chassis.origin, chassis.axes
+        a = np.column_stack([q[s:s + 3] for s in axes])
+        ad = np.column_stack([qd[s:s + 3] for s in axes])
+        add = np.column_stack([qdd[s:s + 3] for s in axes])
+        c = np.asarray(chassis.com_local)
+        self.time[k] = state.t
+        self.channels[k] = z
+        self.com[k] = q[o:o + 3] + a @ c
+        self.rot[k] = a
+        self.com_vel[k] = qd[o:o + 3] + ad @ c
+        self.com_acc[k] = qdd[o:o + 3] + add @ c
+        self.omega[k] = chassis.angular_velocity(q, qd)
+        for i, corner in enumerate(car.corners):
+            self.tire[k, i] = corner.tire.evaluate(q, qd).force
+            self.wheel_omega[k, i] = corner.wheel.angular_velocity(q, qd)
+        r = car.rack.origin
+        rack_rel = q[r:r + 3] - (q[o:o + 3] + a @ (np.asarray(car.params.rack.centre_m) - np.asarray(car.params.p1_m)))
+        self.rack[k] = rack_rel @ a[:, 1]
+        self.k += 1
+
+
+def simulate_model(
+    params: VehicleParameters,
+    maneuver: Maneuver,
+    dt: float = 1e-3,
+    t_end: float | None = None,
+    z0: np.ndarray | None = None,
+    tol: float = 1e-9,
+) -> VehicleRun:
+    """The in-house model from rest (its static equilibrium, or ``z0``) over the maneuver.
+
+    Raises
+    ------
+    SimulationError
+        With the time and step, if Newton-Raphson or the position problem fails.
+    """
+    t_end = maneuver.t_end_s if t_end is None else float(t_end)
+    if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
+        raise ValueError(f"time step dt = {dt!r} s must be in (0, 0.01]")
+    if not (np.isfinite(t_end) and t_end >= dt):
+        raise ValueError(f"t_end = {t_end!r} s must be at least one step ({dt} s)")
+    maneuver.check_rack_travel(params.rack.travel_m)
+    car = build_car(params, maneuver)
+    z_start = model_static_state(car) if z0 is None else np.asarray(z0, dtype=float)
+    steps = int(round(t_end / dt))
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    integ = TrapezoidalIntegrator(car.kinematics, z_start, np.zeros(14), dt, tol=tol)
+    rec = _Recorder(car, steps)
+    rec.record(integ.state, integ.z, integ.zdd)
+    try:
+        for _ in range(steps):
+            integ.step()
+            rec.record(integ.state, integ.z, integ.zdd)
+    except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
+        raise SimulationError(f"in-house model failed: {exc}") from exc
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    t = rec.time
+    run = VehicleRun(
+        time=t, channels=rec.channels, com=rec.com, cardan=cardan_angles(rec.rot), chassis_rotation=rec.rot,
+        com_velocity=rec.com_vel, com_acceleration=rec.com_acc, chassis_angular_velocity=rec.omega,
+        tire_force=rec.tire, wheel_angular_velocity=rec.wheel_omega, rack=rec.rack,
+        rack_input=np.asarray(maneuver.rack_m.value(t)), torque_input=np.asarray(maneuver.rear_torque_N_m.value(t)),
+        dt=dt, steps=steps, cpu_time_s=cpu, wall_time_s=wall,
+        newton_iterations=integ.counters["newton_iterations"],
+        jacobian_evaluations=integ.counters["tangent_evaluations"],
+    )
+    run.check_finite()
+    return run
