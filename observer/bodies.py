@@ -23,6 +23,13 @@ import numpy as np
 from observer.coordinates import Linear3
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` for 3-vectors (numpy.cross costs ten times more on this size)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
+
+
 @dataclass(frozen=True)
 class NaturalBody:
     """A rigid body on the basis ``(origin, axes[0], axes[1], axes[2])`` of q blocks."""
@@ -67,7 +74,7 @@ class NaturalBody:
         """``omega = 1/2 sum v_i x dv_i/dt`` (exact on an orthonormal basis)."""
         w = np.zeros(3)
         for s in self.axes:
-            w += np.cross(q[s:s + 3], qd[s:s + 3])
+            w += cross3(q[s:s + 3], qd[s:s + 3])
         return 0.5 * w
 
     def add_force(self, qforce: np.ndarray, force: np.ndarray, local) -> None:
@@ -80,4 +87,4 @@ class NaturalBody:
     def add_torque(self, qforce: np.ndarray, q: np.ndarray, torque: np.ndarray) -> None:
         """Add the generalized force of a torque (ground-frame vector)."""
         for s in self.axes:
-            qforce[s:s + 3] += 0.5 * np.cross(torque, q[s:s + 3])
+            qforce[s:s + 3] += 0.5 * cross3(torque, q[s:s + 3])

@@ -25,6 +25,13 @@ class Linear3:
     terms: tuple[tuple[float, int], ...]
     const: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
+    def __post_init__(self) -> None:
+        # evaluation as one gather and one small product: coef @ q[index]
+        index = np.array([[s, s + 1, s + 2] for _, s in self.terms], dtype=int).reshape(-1, 3)
+        object.__setattr__(self, "_index", index)
+        object.__setattr__(self, "_coef", np.array([c for c, _ in self.terms], dtype=float))
+        object.__setattr__(self, "_const", np.array(self.const, dtype=float))
+
     def __add__(self, other: Linear3) -> Linear3:
         return Linear3(self.terms + other.terms, tuple(np.add(self.const, other.const)))
 
@@ -44,17 +51,11 @@ class Linear3:
 
     def value(self, q: np.ndarray) -> np.ndarray:
         """Evaluate at q."""
-        out = np.array(self.const, dtype=float)
-        for coef, start in self.terms:
-            out += coef * q[start:start + 3]
-        return out
+        return self._coef @ q[self._index] + self._const
 
     def rate(self, qd: np.ndarray) -> np.ndarray:
         """Time derivative for the coordinate velocities qd (constants drop out)."""
-        out = np.zeros(3)
-        for coef, start in self.terms:
-            out += coef * qd[start:start + 3]
-        return out
+        return self._coef @ qd[self._index]
 
 
 def block(start: int) -> Linear3:

@@ -69,7 +69,7 @@ _OV = exu.OutputVariableType
 class SolverOptions:
     """Exudyn integrator settings of the prototype."""
 
-    spectral_radius: float = 0.9            # generalized-alpha numerical damping rho_inf
+    spectral_radius: float = 0.8            # generalized-alpha rho_inf; 0.9 failed at dt = 2 ms (t = 11.6 s)
     newton_relative_tolerance: float = 1e-8
     newton_absolute_tolerance: float = 1e-8
     modified_newton: bool = True
