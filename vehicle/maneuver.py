@@ -42,9 +42,10 @@ class ManeuverError(ValueError):
 class SmoothProfile:
     """Shape-preserving piecewise cubic (PCHIP, Fritsch-Carlson) through knots ``(t_i, u_i)``.
 
-    The input and its first time derivative are continuous and analytic; the curve never
-    overshoots its knots (flat stretches stay flat, monotone ramps stay monotone), so the
-    knot values bound the input. Between knots ``i`` and ``i+1``, with
+    The input and its first time derivative are continuous and analytic, also into the
+    constant extensions before the first and after the last knot (the end slopes are
+    zero); the curve never overshoots its knots (flat stretches stay flat, monotone ramps
+    stay monotone), so the knot values bound the input. Between knots ``i`` and ``i+1``, with
     ``h = t_{i+1} - t_i``, ``s = (t - t_i) / h`` and knot slopes ``m_i``::
 
         u(t) = h00(s) u_i + h h10(s) m_i + h01(s) u_{i+1} + h h11(s) m_{i+1}
@@ -81,6 +82,9 @@ class SmoothProfile:
             slopes = np.zeros(1)
         else:
             slopes = PchipInterpolator(arr[:, 0], arr[:, 1])(arr[:, 0], 1)
+            # zero slope at the end knots: the input is C1 into its constant extensions (a
+            # kink in the rack input would be an impulse through the rheonomic constraint)
+            slopes[0] = slopes[-1] = 0.0
         return cls(tuple(arr[:, 0].tolist()), tuple(arr[:, 1].tolist()), tuple(slopes.tolist()))
 
     def _evaluate(self, t: float) -> tuple[float, float]:
