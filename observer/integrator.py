@@ -156,7 +156,8 @@ class TrapezoidalIntegrator:
         dt = self.dt
         self._zhat = 2.0 / dt * self.z + self.zd
         self._wbar = 4.0 / dt**2 * self.z + 4.0 / dt * self.zd + self.zdd
-        self._q_guess = self.state.q + dt * self.state.qd
+        qdd = self.state.r @ self.zdd + self.state.c
+        self._q_guess = self.state.q + dt * self.state.qd + 0.5 * dt**2 * qdd
         z_pred = self.z + dt * self.zd + 0.5 * dt**2 * self.zdd
 
         def residual(z: np.ndarray) -> np.ndarray:

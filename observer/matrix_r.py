@@ -59,6 +59,7 @@ class MatrixR:
         if len(set(self.iz.tolist())) != len(self.iz) or self.iz.min() < 0 or self.iz.max() >= n:
             raise ValueError(f"independent coordinates {self.independent} are not distinct indices below {n}")
         self.id = np.setdiff1d(np.arange(n), self.iz)
+        self._last_factor = None
         q0 = self.system.coordinates.initial_vector()
         jac = self.system.phi_q(q0)
         rank = np.linalg.matrix_rank(jac)
@@ -91,10 +92,18 @@ class MatrixR:
 
     # ---------------------------------------------------------------- problems
     def solve_position(self, q_guess: np.ndarray, z: np.ndarray, t: float) -> tuple[np.ndarray, int]:
-        """q with ``q[iz] = z`` and ``Phi(q, t) = 0``, from a guess of the dependent part."""
+        """q with ``q[iz] = z`` and ``Phi(q, t) = 0``, from a guess of the dependent part.
+
+        Newton-Raphson on the dependent coordinates. It starts with the factorization of
+        the last converged configuration (modified Newton: a kinematic step moves the
+        mechanism little) and refactors only when that iteration stalls.
+        """
         q = q_guess.copy()
         q[self.iz] = z
         self.counters["position_solves"] += 1
+        factor = self._last_factor
+        fresh = factor is None
+        previous = np.inf
         for it in range(self.max_iter + 1):
             phi = self.system.phi(q, t)
             err = float(np.max(np.abs(phi)))
@@ -103,9 +112,12 @@ class MatrixR:
                 return q, it
             if not np.isfinite(err) or it == self.max_iter:
                 break
-            jac = self.system.phi_q(q)
-            dq = self._solve(self._factor(jac[:, self.id]), -phi)
-            q[self.id] += dq
+            if not fresh and err > 0.25 * previous:
+                factor, fresh = None, True
+            if factor is None:
+                factor = self._factor(self.system.phi_q(q)[:, self.id])
+            q[self.id] += self._solve(factor, -phi)
+            previous = err
         worst = int(np.argmax(np.abs(phi)))
         raise PositionProblemError(
             f"position problem did not converge at t = {t:.6f} s: max |Phi| = {err:.3e} in "
@@ -118,6 +130,7 @@ class MatrixR:
         q, iterations = self.solve_position(q_guess, z, t)
         jac = self.system.phi_q(q)
         factor = self._factor(jac[:, self.id])
+        self._last_factor = factor
         n, ni = self.system.n, self.n_independent
         r = np.zeros((n, ni))
         r[self.iz, np.arange(ni)] = 1.0
