@@ -102,8 +102,13 @@ def _mirrored(data: RigidBodyData) -> RigidBodyData:
     return RigidBodyData(data.mass_kg, mirror(data.com_m), tuple(map(tuple, m @ np.asarray(data.inertia_kg_m2) @ m)))
 
 
-def build_car(params: VehicleParameters, maneuver: Maneuver) -> CarModel:
-    """Assemble the car; coordinates start at the design configuration."""
+def build_car(params: VehicleParameters, maneuver: Maneuver, *, exact_anti_roll_bar: bool = True) -> CarModel:
+    """Assemble the car; coordinates start at the design configuration.
+
+    ``exact_anti_roll_bar=False`` uses Exudyn's anti-roll-bar force law instead of the
+    exact gradient (see :class:`observer.forces.TravelDifferenceSpring`), to isolate that
+    modelling difference in cross-checks.
+    """
     offset = np.array([0.0, 0.0, params.ride_height_m])
     system = MultibodySystem(gravity=(0.0, 0.0, -params.gravity_m_per_s2))
     coords = system.coordinates
@@ -176,7 +181,7 @@ def build_car(params: VehicleParameters, maneuver: Maneuver) -> CarModel:
         quad.dot(f"{wheel.name}: w.e = 0", block(wheel.axes[2]), block(wheel.axes[1]), 0.0)
         quad.dot(f"{wheel.name}: u.w = 0", block(wheel.axes[0]), block(wheel.axes[2]), 0.0)
         system.angles.add(f"theta_{name}", block(wheel.axes[0]), block(knuckle.axes[0]),
-                          block(knuckle.axes[2]), angle_index[name])
+                          block(knuckle.axes[2]), angle_index[name], w=block(wheel.axes[2]))
 
         if name.startswith("f"):
             ball = on_knuckle(pt(data.ball_joint_m))
@@ -219,7 +224,8 @@ def build_car(params: VehicleParameters, maneuver: Maneuver) -> CarModel:
             corner = by_name[f"{axle}{side}"]
             centre = np.asarray(data.wheel_centre_m if side == "l" else mirror(data.wheel_centre_m))
             pairs.append((block(corner.knuckle.origin), on_chassis(centre)))
-        system.forces.append(TravelDifferenceSpring(pairs[0], pairs[1], block(c_axes[2]), data.anti_roll_bar_N_per_m))
+        system.forces.append(TravelDifferenceSpring(pairs[0], pairs[1], block(c_axes[2]), data.anti_roll_bar_N_per_m,
+                                                    exact_gradient=exact_anti_roll_bar))
 
     system.build()
     index = coords.index

@@ -149,6 +149,14 @@ class _Angle:
     a: Linear3    # reference vectors of the carrier (knuckle), a x b along the axis
     b: Linear3
     theta: int    # index of the angle coordinate
+    w: Linear3 | None = None   # the turning body's other vector: sin(theta) a + cos(theta) b
+
+
+def _set_block(q: np.ndarray, expr: Linear3, value: np.ndarray) -> None:
+    """Set the single coordinate block of ``expr = coef * q[s:s+3]`` so that it equals value."""
+    if len(expr.terms) == 1 and not any(expr.const):
+        coef, start = expr.terms[0]
+        q[start:start + 3] = value / coef
 
 
 def _add(row: np.ndarray, expr: Linear3, value: np.ndarray) -> None:
@@ -168,8 +176,22 @@ class AngleConstraints:
     n: int
     items: list[_Angle] = field(default_factory=list)
 
-    def add(self, label: str, u: Linear3, a: Linear3, b: Linear3, theta: int) -> None:
-        self.items.append(_Angle(label, u, a, b, theta))
+    def add(self, label: str, u: Linear3, a: Linear3, b: Linear3, theta: int, w: Linear3 | None = None) -> None:
+        """``u`` turns by ``theta`` from ``a`` towards ``-b``; ``w`` (optional) from ``b`` towards ``a``."""
+        self.items.append(_Angle(label, u, a, b, theta, w))
+
+    def seed(self, q: np.ndarray) -> None:
+        """Put u (and w) on the branch that theta names: ``u = cos a - sin b``, ``w = sin a + cos b``.
+
+        The equation alone is also solved by ``-u``; seeding the position problem's guess
+        from the angle keeps Newton-Raphson on the right branch for any angle.
+        """
+        for x in self.items:
+            a, b = x.a.value(q), x.b.value(q)
+            s, c = np.sin(q[x.theta]), np.cos(q[x.theta])
+            _set_block(q, x.u, c * a - s * b)
+            if x.w is not None:
+                _set_block(q, x.w, s * a + c * b)
 
     @property
     def size(self) -> int:

@@ -56,13 +56,19 @@ class PointSpringDamper:
 class TravelDifferenceSpring:
     """Anti-roll bar: ``V = k/2 (u_l - u_r)^2`` with ``u = (p_knuckle - p_chassis) . axis``.
 
-    ``axis`` is a chassis-fixed direction; each travel is zero at design.
+    ``axis`` is a chassis-fixed direction; each travel is zero at design. The generalized
+    force is the exact gradient of V, including the term through the turning axis, a
+    torque ``F (axis x d)`` on the chassis. ``exact_gradient=False`` drops that term and
+    reproduces Exudyn's ``MarkerBodiesRelativeTranslationCoordinate``, whose Jacobian
+    omits it (measured: it accounts for the step-independent part of the cross-check
+    difference); the force field is then not conservative.
     """
 
     left: tuple[Linear3, Linear3]     # (knuckle point, chassis point)
     right: tuple[Linear3, Linear3]
     axis: Linear3
     stiffness: float
+    exact_gradient: bool = True
 
     def _travel(self, pair: tuple[Linear3, Linear3], q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         d = pair[0].value(q) - pair[1].value(q)
@@ -78,7 +84,8 @@ class TravelDifferenceSpring:
         add_at(qforce, self.left[1], -f * axis)
         add_at(qforce, self.right[0], -f * axis)
         add_at(qforce, self.right[1], f * axis)
-        add_at(qforce, self.axis, f * (dl - dr))
+        if self.exact_gradient:
+            add_at(qforce, self.axis, f * (dl - dr))
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,8 @@ class MatrixR:
     def __post_init__(self) -> None:
         n = self.system.n
         self.iz = np.asarray(self.independent, dtype=int)
+        if self.iz.size == 0:
+            raise ValueError("at least one independent coordinate is needed")
         if len(set(self.iz.tolist())) != len(self.iz) or self.iz.min() < 0 or self.iz.max() >= n:
             raise ValueError(f"independent coordinates {self.independent} are not distinct indices below {n}")
         self.id = np.setdiff1d(np.arange(n), self.iz)
@@ -96,13 +98,14 @@ class MatrixR:
 
         Newton-Raphson on the dependent coordinates. It starts with the factorization of
         the last converged configuration (modified Newton: a kinematic step moves the
-        mechanism little) and refactors only when that iteration stalls.
+        mechanism little) and refactors whenever an iteration contracts the residual by
+        less than a factor 4.
         """
         q = q_guess.copy()
         q[self.iz] = z
+        self.system.angles.seed(q)
         self.counters["position_solves"] += 1
         factor = self._last_factor
-        fresh = factor is None
         previous = np.inf
         for it in range(self.max_iter + 1):
             phi = self.system.phi(q, t)
@@ -112,8 +115,8 @@ class MatrixR:
                 return q, it
             if not np.isfinite(err) or it == self.max_iter:
                 break
-            if not fresh and err > 0.25 * previous:
-                factor, fresh = None, True
+            if err > 0.25 * previous:
+                factor = None      # poor contraction: full Newton from here on
             if factor is None:
                 factor = self._factor(self.system.phi_q(q)[:, self.id])
             q[self.id] += self._solve(factor, -phi)
@@ -122,7 +125,7 @@ class MatrixR:
         raise PositionProblemError(
             f"position problem did not converge at t = {t:.6f} s: max |Phi| = {err:.3e} in "
             f"constraint '{self.system.constraint_labels[worst]}'; independent coordinates "
-            f"{dict(zip((self.system.coordinates.names[i] for i in self.iz), np.round(z, 6)))}"
+            f"{ {self.system.coordinates.names[i]: round(float(v), 6) for i, v in zip(self.iz, z)} }"
         )
 
     def kinematics(self, q_guess: np.ndarray, z: np.ndarray, zd: np.ndarray, t: float) -> KinematicState:

@@ -2,9 +2,9 @@
 
 * :func:`pendulum`: a bar swinging about a ground-fixed horizontal axis; independent
   coordinate: its angle (a relative-angle coordinate);
-* :func:`four_bar`: the planar four-bar of the paper's refs. [2, 3] (crank, coupler,
-  rocker, with a spring-damper), modelled spatially with revolute joints, which makes some
-  constraints redundant (the rank-robust path of :class:`~observer.matrix_r.MatrixR`).
+* :func:`four_bar`: a planar four-bar (crank, coupler, rocker, with a spring-damper, as
+  in the paper's refs. [2, 3]), modelled spatially with revolute joints, which makes one
+  constraint redundant (the rank-robust path of :class:`~observer.matrix_r.MatrixR`).
 """
 
 from __future__ import annotations
@@ -81,14 +81,15 @@ def pendulum(length: float = 1.0, mass: float = 2.0, angle0: float = -0.5, g: fl
     _rigid(system, bar)
     _axis_y(system, bar)
     _pin(system, "pivot", bar.point((0, 0, 0)), constant((0, 0, 0)))
-    system.angles.add("theta", block(bar.axes[0]), constant(EX), constant(EZ), theta)
+    system.angles.add("theta", block(bar.axes[0]), constant(EX), constant(EZ), theta, w=block(bar.axes[2]))
     system.build()
     return Mechanism(system, MatrixR(system, (theta,)), {"bar": bar})
 
 
 def four_bar(spring: bool = True) -> Mechanism:
-    """Crank 1 m, coupler 2.236 m, rocker 1 m, ground 2 m (the refs. [2, 3] layout), crank
-    angle as independent coordinate; a spring-damper from the ground to the coupler."""
+    """Crank 1 m, coupler 2 m, rocker 1 m, ground 2 m: a parallelogram (singular at crank
+    angles 0 and pi), crank angle as independent coordinate; a spring-damper from the
+    ground to the coupler's midpoint."""
     system = MultibodySystem(gravity=(0.0, 0.0, -9.81))
     a0, b0 = np.array([0.0, 0.0, 0.0]), np.array([2.0, 0.0, 0.0])
     crank_angle = np.pi / 2
@@ -107,7 +108,8 @@ def four_bar(spring: bool = True) -> Mechanism:
     _pin(system, "A", coupler.point((0, 0, 0)), crank.point((1.0, 0, 0)))
     _pin(system, "B", coupler.point((2.0, 0, 0)), rocker.point((1.0, 0, 0)))
     # crank angle measured from +x towards +z: v1 = cos(theta) e_x + sin(theta) e_z
-    system.angles.add("theta", block(crank.axes[0]), constant(EX), constant(-EZ), theta)
+    system.angles.add("theta", block(crank.axes[0]), constant(EX), constant(-EZ), theta,
+                      w=block(crank.axes[2]).scaled(-1.0))
     if spring:
         system.forces.append(PointSpringDamper(
             coupler.point((1.0, 0, 0)), constant((1.0, 0.0, -1.0)), stiffness=50.0, damping=2.0,
