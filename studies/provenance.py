@@ -27,13 +27,14 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 def git_revision() -> str:
-    """``git describe``-like revision of the code, ``unknown`` outside a checkout."""
+    """Commit of the code, ``-dirty`` if tracked code differs from it; ``unknown`` outside a checkout."""
     try:
         rev = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True, check=True
         ).stdout.strip()
+        # results/ is what studies write: its state says nothing about the code
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)results"],
             cwd=REPO_ROOT, capture_output=True, text=True, check=True,
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
