@@ -27,7 +27,7 @@ import numpy as np
 
 from observer.bodies import NaturalBody
 from observer.coordinates import Linear3, block, constant
-from observer.forces import AxleTorque, PointSpringDamper, TravelDifferenceSpring, WheelTire
+from observer.forces import AxleTorque, CoordinateDifferenceSpring, PointSpringDamper, WheelTire
 from observer.matrix_r import MatrixR
 from observer.multibody import MultibodySystem
 from vehicle.frames import frame_with_y_axis
@@ -102,13 +102,8 @@ def _mirrored(data: RigidBodyData) -> RigidBodyData:
     return RigidBodyData(data.mass_kg, mirror(data.com_m), tuple(map(tuple, m @ np.asarray(data.inertia_kg_m2) @ m)))
 
 
-def build_car(params: VehicleParameters, maneuver: Maneuver, *, exact_anti_roll_bar: bool = True) -> CarModel:
-    """Assemble the car; coordinates start at the design configuration.
-
-    ``exact_anti_roll_bar=False`` uses Exudyn's anti-roll-bar force law instead of the
-    exact gradient (see :class:`observer.forces.TravelDifferenceSpring`), to isolate that
-    modelling difference in cross-checks.
-    """
+def build_car(params: VehicleParameters, maneuver: Maneuver) -> CarModel:
+    """Assemble the car; coordinates start at the design configuration."""
     offset = np.array([0.0, 0.0, params.ride_height_m])
     system = MultibodySystem(gravity=(0.0, 0.0, -params.gravity_m_per_s2))
     coords = system.coordinates
@@ -217,15 +212,9 @@ def build_car(params: VehicleParameters, maneuver: Maneuver, *, exact_anti_roll_
         corners.append(CarCorner(name, knuckle, wheel, wheel.axes[1], distance_index[name], angle_index[name],
                                  spring, tire))
 
-    by_name = {c.name: c for c in corners}
     for axle, data in (("f", params.front), ("r", params.rear)):
-        pairs = []
-        for side in ("l", "r"):
-            corner = by_name[f"{axle}{side}"]
-            centre = np.asarray(data.wheel_centre_m if side == "l" else mirror(data.wheel_centre_m))
-            pairs.append((block(corner.knuckle.origin), on_chassis(centre)))
-        system.forces.append(TravelDifferenceSpring(pairs[0], pairs[1], block(c_axes[2]), data.anti_roll_bar_N_per_m,
-                                                    exact_gradient=exact_anti_roll_bar))
+        system.forces.append(CoordinateDifferenceSpring(
+            distance_index[f"{axle}l"], distance_index[f"{axle}r"], data.anti_roll_bar_N_per_m))
 
     system.build()
     index = coords.index

@@ -53,39 +53,21 @@ class PointSpringDamper:
 
 
 @dataclass(frozen=True)
-class TravelDifferenceSpring:
-    """Anti-roll bar: ``V = k/2 (u_l - u_r)^2`` with ``u = (p_knuckle - p_chassis) . axis``.
+class CoordinateDifferenceSpring:
+    """Anti-roll bar on two distance coordinates: ``V = k/2 (q_l - q_r)^2``.
 
-    ``axis`` is a chassis-fixed direction; each travel is zero at design. The generalized
-    force is the exact gradient of V, including the term through the turning axis, a
-    torque ``F (axis x d)`` on the chassis. ``exact_gradient=False`` drops that term and
-    reproduces Exudyn's ``MarkerBodiesRelativeTranslationCoordinate``, whose Jacobian
-    omits it (measured: it accounts for the step-independent part of the cross-check
-    difference); the force field is then not conservative.
+    With the suspension distances as coordinates the generalized force is exact and
+    sits on them alone: ``Q[l] -= k (q_l - q_r)``, ``Q[r] += k (q_l - q_r)``.
     """
 
-    left: tuple[Linear3, Linear3]     # (knuckle point, chassis point)
-    right: tuple[Linear3, Linear3]
-    axis: Linear3
+    left: int
+    right: int
     stiffness: float
-    exact_gradient: bool = True
-
-    def _travel(self, pair: tuple[Linear3, Linear3], q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        d = pair[0].value(q) - pair[1].value(q)
-        axis = self.axis.value(q)
-        return float(d @ axis), d, axis
 
     def add_to(self, qforce: np.ndarray, q: np.ndarray, qd: np.ndarray, t: float) -> None:
-        ul, dl, axis = self._travel(self.left, q)
-        ur, dr, _ = self._travel(self.right, q)
-        f = -self.stiffness * (ul - ur)       # generalized force on (u_l - u_r)
-        # du/dq: through the points (axis) and through the axis (d)
-        add_at(qforce, self.left[0], f * axis)
-        add_at(qforce, self.left[1], -f * axis)
-        add_at(qforce, self.right[0], -f * axis)
-        add_at(qforce, self.right[1], f * axis)
-        if self.exact_gradient:
-            add_at(qforce, self.axis, f * (dl - dr))
+        f = self.stiffness * (q[self.left] - q[self.right])
+        qforce[self.left] -= f
+        qforce[self.right] += f
 
 
 @dataclass(frozen=True)

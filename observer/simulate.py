@@ -79,7 +79,6 @@ def simulate_model(
     t_end: float | None = None,
     z0: np.ndarray | None = None,
     tol: float = 1e-9,
-    exact_anti_roll_bar: bool = True,
 ) -> VehicleRun:
     """The in-house model from rest (its static equilibrium, or ``z0``) over the maneuver.
 
@@ -94,7 +93,7 @@ def simulate_model(
     if not (np.isfinite(t_end) and t_end >= dt):
         raise ValueError(f"t_end = {t_end!r} s must be at least one step ({dt} s)")
     maneuver.check_rack_travel(params.rack.travel_m)
-    car = build_car(params, maneuver, exact_anti_roll_bar=exact_anti_roll_bar)
+    car = build_car(params, maneuver)
     z_start = model_static_state(car) if z0 is None else np.asarray(z0, dtype=float)
     steps = int(round(t_end / dt))
     cpu0, wall0 = time.process_time(), time.perf_counter()

@@ -87,12 +87,6 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
               f"CPU prototype {proto.cpu_time_s:.1f} s, model {model.cpu_time_s:.1f} s", flush=True)
     main_dt = 0.001 if 0.001 in runs else sorted(runs)[len(runs) // 2]
     main = next(x for x in by_dt if x["dt"] == main_dt)
-    # diagnosis: the in-house model with Exudyn's anti-roll-bar law (no axis-rotation term)
-    exudyn_law = simulate_model(params, maneuver, main_dt, args.t_end, z0=runs[main_dt][0].channels[0],
-                                exact_anti_roll_bar=False)
-    diagnosis = differences(runs[main_dt][0], exudyn_law)
-    print(f"dt = {main_dt * 1e3:g} ms, in-house with Exudyn's anti-roll-bar law: CoM "
-          f"{diagnosis['com_max_diff_m'] * 1e3:.3f} mm, Cardan {diagnosis['cardan_max_diff_deg']:.4f} deg", flush=True)
     summary = {
         "provenance": provenance("studies.cross_check", argv),
         "parameters": {"file": params.source, "name": params.name},
@@ -104,16 +98,6 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         "channels": main["details"]["channels"],
         "cardan_max_diff_deg_each": main["details"]["cardan_max_diff_deg_each"],
         "by_dt": [{k: v for k, v in x.items() if k != "details"} for x in by_dt],
-        "diagnosis_exudyn_anti_roll_bar_law": {
-            "note": ("Exudyn's MarkerBodiesRelativeTranslationCoordinate Jacobian omits the rotation of "
-                     "the chassis axis, so its anti-roll-bar force is not the gradient of the bar's "
-                     "potential (a couple F (axis x d) on the chassis is missing). The in-house model "
-                     "keeps the exact gradient; this run uses Exudyn's law in the in-house model."),
-            "dt": main_dt,
-            "com_max_diff_m": diagnosis["com_max_diff_m"],
-            "cardan_max_diff_deg": diagnosis["cardan_max_diff_deg"],
-            "cardan_max_diff_deg_each": diagnosis["cardan_max_diff_deg_each"],
-        },
         "model_size": {
             "variables": car.system.n, "constraints": car.system.constraint_count,
             "redundant_constraints": car.kinematics.redundant, "independent_coordinates": car.kinematics.n_independent,

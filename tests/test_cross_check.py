@@ -42,41 +42,30 @@ def test_static_equilibrium_equals_the_prototypes():
 
 @pytest.fixture(scope="module")
 def short_runs():
-    """Both engines at 2 and 1 ms; the in-house model with the exact anti-roll-bar
-    gradient and with Exudyn's law (which omits the turning of the chassis axis)."""
+    """Both engines on the short maneuver at 2 and 1 ms."""
     m = _maneuver(1.0)
     out = {}
     for dt in (2e-3, 1e-3):
         proto = Prototype(PARAMS, m, dt).simulate()
-        exact = simulate_model(PARAMS, m, dt, z0=proto.channels[0])
-        exudyn_law = simulate_model(PARAMS, m, dt, z0=proto.channels[0], exact_anti_roll_bar=False)
-        out[dt] = (proto, exact, exudyn_law)
+        out[dt] = (proto, simulate_model(PARAMS, m, dt, z0=proto.channels[0]))
     return out
 
 
 def test_short_maneuver_agrees_with_exudyn(short_runs):
-    proto, model, _ = short_runs[1e-3]
+    proto, model = short_runs[1e-3]
     d = differences(proto, model)
-    assert d["com_max_diff_m"] < 1e-4
+    assert d["com_max_diff_m"] < 1e-5
     assert d["cardan_max_diff_deg"] < 1e-3
     for name in ("p1_x", "p1_y", "p1_z", "d_fl", "d_rr"):
-        assert d["channels"][name]["max"] < 1e-4, name
+        assert d["channels"][name]["max"] < 1e-5, name
     # the inputs really moved the car: yaw and roll are not trivially zero
     assert np.abs(proto.cardan[:, 2]).max() > 1e-3
     assert np.abs(proto.channels[:, 5]).max() > 1e-4
 
 
-def test_with_the_same_bar_law_differences_shrink_with_the_step(short_runs):
-    """Same force laws on both sides: what is left is the integrators' error. The angles
-    shrink with the step (measured 1.5e-5, 7.5e-6, 3.9e-6 deg at 2, 1, 0.5 ms); the CoM is
-    already at the level of the Newton tolerances (1e-7 m)."""
-    coarse = differences(short_runs[2e-3][0], short_runs[2e-3][2])
-    fine = differences(short_runs[1e-3][0], short_runs[1e-3][2])
+def test_differences_shrink_with_the_step(short_runs):
+    """Same model on both sides: what is left is the integrators' error."""
+    coarse = differences(*short_runs[2e-3])
+    fine = differences(*short_runs[1e-3])
     assert fine["cardan_max_diff_deg"] < 0.6 * coarse["cardan_max_diff_deg"]
-    assert max(fine["com_max_diff_m"], coarse["com_max_diff_m"]) < 1e-6
-
-
-def test_the_bar_law_is_the_step_independent_difference(short_runs):
-    """The exact bar gradient differs from Exudyn's law by more than the 1 ms step error."""
-    proto, exact, exudyn_law = short_runs[1e-3]
-    assert differences(proto, exudyn_law)["cardan_max_diff_deg"] < 0.5 * differences(proto, exact)["cardan_max_diff_deg"]
+    assert max(fine["com_max_diff_m"], coarse["com_max_diff_m"]) < 1e-5

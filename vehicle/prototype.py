@@ -12,8 +12,8 @@ same as the in-house model's):
   distance link rack - steering arm; spring-damper along the strut;
 * rear five-link corners: knuckle guided by five massless distance links; coil-over;
 * wheels on revolute joints to their knuckles;
-* anti-roll bars: coordinate springs on the difference of the left and right wheel-centre
-  travels (relative translation along the chassis z axis);
+* anti-roll bars: linear springs on the difference of the left and right suspension
+  distances (spring lengths), acting along the spring lines;
 * tires: the law of :mod:`vehicle.tire`, applied by a rigid-body spring-damper connector
   between the ground and each wheel whose force/torque user function evaluates it (the
   connector's arguments carry the wheel's pose and velocity, so no model query happens in
@@ -47,7 +47,6 @@ from exudyn.utilities import (
     MarkerNodeCoordinate,
     NodePointGround,
     ObjectConnectorCoordinate,
-    ObjectConnectorCoordinateSpringDamper,
     ObjectConnectorRigidBodySpringDamper,
     RigidBodyInertia,
     SensorBody,
@@ -100,6 +99,8 @@ class _Corner:
     wheel_frame: np.ndarray
     knuckle_com: np.ndarray
     tire: int = -1
+    spring_points: tuple[np.ndarray, np.ndarray] = (np.zeros(3), np.zeros(3))
+    spring_length0: float = 0.0
 
 
 @dataclass
@@ -297,8 +298,10 @@ class Prototype:
         )
         rack_com = np.asarray(self.params.rack.centre_m)
         self._distance_link(self.rack, rack_com, pt["tie_rod_inner_m"], knuckle, kcom, pt["tie_rod_outer_m"])
-        spring = self._spring(knuckle, kcom, pt["strut_top_m"], pt["strut_lower_m"], c.spring)
-        self._corners.append(_Corner(f"f{side}", pt["wheel_centre_m"], knuckle, wheel, spring, frame, kcom))
+        points = (pt["strut_top_m"], pt["strut_lower_m"])
+        spring = self._spring(knuckle, kcom, *points, c.spring)
+        self._corners.append(_Corner(f"f{side}", pt["wheel_centre_m"], knuckle, wheel, spring, frame, kcom,
+                                     spring_points=points, spring_length0=float(np.linalg.norm(points[0] - points[1]))))
 
     def _build_rear(self, side: str) -> None:
         c = self.params.rear
@@ -311,35 +314,36 @@ class Prototype:
                 self.chassis, self._chassis_com, self._side(chassis_point, side),
                 knuckle, kcom, self._side(knuckle_point, side),
             )
-        spring = self._spring(
-            knuckle, kcom, self._side(c.spring_top_m, side), self._side(c.spring_lower_m, side), c.spring
-        )
-        self._corners.append(_Corner(f"r{side}", centre, knuckle, wheel, spring, frame, kcom))
-
-    def _travel_marker(self, corner: _Corner, centre) -> int:
-        return self.mbs.AddMarker(
-            MarkerBodiesRelativeTranslationCoordinate(
-                bodyNumbers=[self.chassis, corner.knuckle],
-                localPosition0=self._local(centre, self._chassis_com),
-                localPosition1=self._local(centre, corner.knuckle_com),
-                axis0=[0.0, 0.0, 1.0],
-            )
-        )
+        points = (self._side(c.spring_top_m, side), self._side(c.spring_lower_m, side))
+        spring = self._spring(knuckle, kcom, *points, c.spring)
+        self._corners.append(_Corner(f"r{side}", centre, knuckle, wheel, spring, frame, kcom,
+                                     spring_points=points, spring_length0=float(np.linalg.norm(points[0] - points[1]))))
 
     def _build_anti_roll_bars(self) -> None:
+        """``V = k/2 (d_l - d_r)^2`` on the two spring lengths of an axle.
+
+        One force-only spring-damper per corner, on the same points as the suspension
+        spring, whose user function returns the bar's tension ``k (d_this - d_other)``; it
+        reads the other side's current length, so the force is exact at every Newton
+        iterate (only the cross-coupling is missing from the Jacobian).
+        """
         by_name = {c.name: c for c in self._corners}
         for axle, data in (("f", self.params.front), ("r", self.params.rear)):
-            left = self._travel_marker(by_name[f"{axle}l"], self._side(data.wheel_centre_m, "l"))
-            right = self._travel_marker(by_name[f"{axle}r"], self._side(data.wheel_centre_m, "r"))
-            self.mbs.AddObject(
-                ObjectConnectorCoordinateSpringDamper(
-                    markerNumbers=[right, left],
-                    stiffness=data.anti_roll_bar_N_per_m,
-                )
-            )
-            for s, m in (("l", left), ("r", right)):
-                self._sensors[f"travel_{axle}{s}"] = self.mbs.AddSensor(
-                    SensorMarker(markerNumber=m, outputVariableType=_OV.Coordinates, storeInternal=True)
+            k = data.anti_roll_bar_N_per_m
+            pair = (by_name[f"{axle}l"], by_name[f"{axle}r"])
+            for this, other in (pair, pair[::-1]):
+                def bar(mbs, t, item, delta_length, delta_length_t, stiffness, damping, force,
+                        this=this, other=other, k=k):
+                    d_this = this.spring_length0 + delta_length
+                    return k * (d_this - mbs.GetObjectOutput(other.spring, _OV.Distance))
+
+                top, lower = this.spring_points
+                self.mbs.CreateSpringDamper(
+                    itemNumbers=[self.chassis, this.knuckle],
+                    localPosition0=self._local(top, self._chassis_com),
+                    localPosition1=self._local(lower, this.knuckle_com),
+                    referenceLength=this.spring_length0, stiffness=0.0, damping=0.0,
+                    springForceUserFunction=bar, show=False,
                 )
 
     def _build_tire(self, corner: _Corner) -> None:
