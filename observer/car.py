@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from observer.bodies import NaturalBody
-from observer.coordinates import Linear3, block, constant
+from observer.coordinates import Linear3, block
 from observer.forces import AxleTorque, CoordinateDifferenceSpring, PointSpringDamper, WheelTire
 from observer.matrix_r import MatrixR
 from observer.multibody import MultibodySystem
@@ -79,16 +79,6 @@ def _basis(system: MultibodySystem, name: str, origin, frame: np.ndarray, share:
         s = share.get(label)
         axes.append(coords.add_vector(f"{name}.{label}", frame[:, k]) if s is None else s)
     return o, tuple(axes)
-
-
-def _rigid_conditions(system: MultibodySystem, name: str, axes: tuple[int, ...], pairs=None) -> None:
-    """Unit and orthogonality conditions (``pairs`` restricts the orthogonalities)."""
-    quad = system.quadratic
-    v = [block(s) for s in axes]
-    for i in range(len(v)):
-        quad.dot(f"{name}: |v{i + 1}| = 1", v[i], v[i], 1.0)
-    for i, j in (pairs if pairs is not None else ((0, 1), (1, 2), (0, 2))):
-        quad.dot(f"{name}: v{i + 1}.v{j + 1} = 0", v[i], v[j], 0.0)
 
 
 def _local_body_data(data: RigidBodyData, origin: np.ndarray, frame: np.ndarray) -> tuple:
@@ -154,7 +144,7 @@ def build_car(params: VehicleParameters, maneuver: Maneuver) -> CarModel:
     def on_chassis(point) -> Linear3:
         return chassis.point(np.asarray(point) - p1)
 
-    _rigid_conditions(system, "chassis", c_axes)
+    system.add_rigid_conditions(chassis)
     rack_offset = block(r_origin) - on_chassis(rack_centre)
     quad.dot("rack on chassis y axis (v1)", rack_offset, block(c_axes[0]), 0.0)
     quad.dot("rack on chassis y axis (v3)", rack_offset, block(c_axes[2]), 0.0)
@@ -163,12 +153,13 @@ def build_car(params: VehicleParameters, maneuver: Maneuver) -> CarModel:
 
     corners = []
     for name, data, left, centre, frame, knuckle, wheel in corner_specs:
-        pt = (lambda p: np.asarray(p if left else mirror(p), dtype=float))
+        def pt(p, left=left) -> np.ndarray:
+            return np.asarray(p if left else mirror(p), dtype=float)
 
         def on_knuckle(point, knuckle=knuckle, centre=centre, frame=frame) -> Linear3:
             return knuckle.point(frame.T @ (np.asarray(point) - centre))
 
-        _rigid_conditions(system, knuckle.name, knuckle.axes)
+        system.add_rigid_conditions(knuckle)
         # wheel: |u| = |w| = 1, u.e = w.e = u.w = 0 (e is the knuckle's)
         quad.dot(f"{wheel.name}: |u| = 1", block(wheel.axes[0]), block(wheel.axes[0]), 1.0)
         quad.dot(f"{wheel.name}: |w| = 1", block(wheel.axes[2]), block(wheel.axes[2]), 1.0)

@@ -16,6 +16,7 @@ import numpy as np
 from observer.bodies import NaturalBody
 from observer.coordinates import block, constant
 from observer.forces import PointSpringDamper
+from observer.joints import spherical
 from observer.matrix_r import MatrixR
 from observer.multibody import MultibodySystem
 
@@ -39,26 +40,11 @@ def _add_bar(system: MultibodySystem, name: str, origin, angle: float, length: f
     return body
 
 
-def _rigid(system: MultibodySystem, body: NaturalBody) -> None:
-    quad = system.quadratic
-    v = [block(s) for s in body.axes]
-    for i in range(3):
-        quad.dot(f"{body.name}: |v{i + 1}| = 1", v[i], v[i], 1.0)
-    for i, j in ((0, 1), (1, 2), (0, 2)):
-        quad.dot(f"{body.name}: v{i + 1}.v{j + 1} = 0", v[i], v[j], 0.0)
-
-
 def _axis_y(system: MultibodySystem, body: NaturalBody) -> None:
     """v2 stays along the ground y axis (with |v2| = 1: two equations)."""
     v2 = block(body.axes[1])
     system.quadratic.dot(f"{body.name}: v2.x = 0", v2, constant(EX), 0.0)
     system.quadratic.dot(f"{body.name}: v2.z = 0", v2, constant(EZ), 0.0)
-
-
-def _pin(system: MultibodySystem, label: str, a, b) -> None:
-    """Shared point: three linear equations ``a - b = 0``."""
-    for k, e in enumerate((EX, EY, EZ)):
-        system.quadratic.dot(f"{label} ({'xyz'[k]})", a - b, constant(e), 0.0)
 
 
 @dataclass(frozen=True)
@@ -78,9 +64,9 @@ def pendulum(length: float = 1.0, mass: float = 2.0, angle0: float = -0.5, g: fl
     bar = _add_bar(system, "bar", (0.0, 0.0, 0.0), -angle0, length, mass)
     theta = system.coordinates.add_scalar("theta", angle0)
     system.start_constraints()
-    _rigid(system, bar)
+    system.add_rigid_conditions(bar)
     _axis_y(system, bar)
-    _pin(system, "pivot", bar.point((0, 0, 0)), constant((0, 0, 0)))
+    spherical(system.quadratic, "pivot", bar.point((0, 0, 0)), constant((0, 0, 0)))
     system.angles.add("theta", block(bar.axes[0]), constant(EX), constant(EZ), theta, w=block(bar.axes[2]))
     system.build()
     return Mechanism(system, MatrixR(system, (theta,)), {"bar": bar})
@@ -101,12 +87,12 @@ def four_bar(spring: bool = True) -> Mechanism:
     theta = system.coordinates.add_scalar("theta", crank_angle)
     system.start_constraints()
     for body in (crank, coupler, rocker):
-        _rigid(system, body)
+        system.add_rigid_conditions(body)
         _axis_y(system, body)
-    _pin(system, "A0", crank.point((0, 0, 0)), constant(a0))
-    _pin(system, "B0", rocker.point((0, 0, 0)), constant(b0))
-    _pin(system, "A", coupler.point((0, 0, 0)), crank.point((1.0, 0, 0)))
-    _pin(system, "B", coupler.point((2.0, 0, 0)), rocker.point((1.0, 0, 0)))
+    spherical(system.quadratic, "A0", crank.point((0, 0, 0)), constant(a0))
+    spherical(system.quadratic, "B0", rocker.point((0, 0, 0)), constant(b0))
+    spherical(system.quadratic, "A", coupler.point((0, 0, 0)), crank.point((1.0, 0, 0)))
+    spherical(system.quadratic, "B", coupler.point((2.0, 0, 0)), rocker.point((1.0, 0, 0)))
     # crank angle measured from +x towards +z: v1 = cos(theta) e_x + sin(theta) e_z
     system.angles.add("theta", block(crank.axes[0]), constant(EX), constant(-EZ), theta,
                       w=block(crank.axes[2]).scaled(-1.0))

@@ -14,7 +14,7 @@ import numpy as np
 
 from observer.bodies import NaturalBody
 from observer.constraints import AngleConstraints, QuadraticConstraints
-from observer.coordinates import CoordinateVector
+from observer.coordinates import CoordinateVector, block
 
 
 class ForceElement(Protocol):
@@ -33,6 +33,24 @@ class MultibodySystem:
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
     quadratic: QuadraticConstraints | None = None
     angles: AngleConstraints | None = None
+
+    def add_body(self, name: str, origin, rotation, mass: float, com_local=(0.0, 0.0, 0.0),
+                 inertia_com_local=((1.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0))) -> NaturalBody:
+        """A body with its own basis: origin point and the columns of ``rotation``."""
+        a = np.asarray(rotation, dtype=float)
+        o = self.coordinates.add_vector(f"{name}.r0", origin)
+        axes = tuple(self.coordinates.add_vector(f"{name}.v{k + 1}", a[:, k]) for k in range(3))
+        body = NaturalBody(name, o, axes, mass, tuple(com_local), tuple(map(tuple, inertia_com_local)))
+        self.bodies.append(body)
+        return body
+
+    def add_rigid_conditions(self, body: NaturalBody) -> None:
+        """The six unit and orthogonality conditions of a body's basis vectors."""
+        v = [block(s) for s in body.axes]
+        for i in range(3):
+            self.quadratic.dot(f"{body.name}: |v{i + 1}| = 1", v[i], v[i], 1.0)
+        for i, j in ((0, 1), (1, 2), (0, 2)):
+            self.quadratic.dot(f"{body.name}: v{i + 1}.v{j + 1} = 0", v[i], v[j], 0.0)
 
     def start_constraints(self) -> None:
         """Fix the coordinate count and open the constraint stacks."""

@@ -92,7 +92,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         f"{med['prototype_newton_iterations'] / steps:.2f} | {med['prototype_cpu_time_s'] / sim_t:.2f} |",
         f"| model (in-house) | {med['model_cpu_time_s']:.2f} | {med['model_newton_iterations']:.0f} | "
         f"{med['model_newton_iterations'] / steps:.2f} | {med['model_cpu_time_s'] / sim_t:.2f} |",
-        f"| paper's model | 48.06 | 22935 | 1.00 | 2.10 |",
+        "| paper's model | 48.06 | 22935 | 1.00 | 2.10 |",
         "",
         f"Median model/prototype CPU ratio, pairs run side by side: {med['ratio_model_to_prototype']:.2f}.",
         "",

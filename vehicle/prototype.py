@@ -147,7 +147,8 @@ class Prototype:
         """Design-frame point at t = 0 in the ground frame."""
         return np.asarray(design_point, dtype=float) + np.array([0.0, 0.0, self.params.ride_height_m])
 
-    def _body(self, name: str, data: RigidBodyData, frame: np.ndarray = np.eye(3)) -> int:
+    def _body(self, name: str, data: RigidBodyData, frame: np.ndarray | None = None) -> int:
+        frame = np.eye(3) if frame is None else frame
         inertia = RigidBodyInertia(
             mass=data.mass_kg, inertiaTensor=frame.T @ np.asarray(data.inertia_kg_m2) @ frame
         )
