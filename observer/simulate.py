@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from observer.car import CarModel, build_car
 from observer.integrator import NewtonError, TrapezoidalIntegrator
@@ -96,17 +97,20 @@ def simulate_model(
     car = build_car(params, maneuver)
     z_start = model_static_state(car) if z0 is None else np.asarray(z0, dtype=float)
     steps = int(round(t_end / dt))
-    cpu0, wall0 = time.process_time(), time.perf_counter()
-    integ = TrapezoidalIntegrator(car.kinematics, z_start, np.zeros(14), dt, tol=tol)
-    rec = _Recorder(car, steps)
-    rec.record(integ.state, integ.z, integ.zdd)
-    try:
-        for _ in range(steps):
-            integ.step()
-            rec.record(integ.state, integ.z, integ.zdd)
-    except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
-        raise SimulationError(f"in-house model failed: {exc}") from exc
-    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    # the model's matrices are small (95 x 95): multithreaded BLAS only adds overhead
+    # (measured: 3x the CPU time with two OpenBLAS threads on two cores)
+    with threadpool_limits(limits=1, user_api="blas"):
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        integ = TrapezoidalIntegrator(car.kinematics, z_start, np.zeros(14), dt, tol=tol)
+        rec = _Recorder(car, steps)
+        rec.record(integ.state, integ.z, integ.zdd)
+        try:
+            for _ in range(steps):
+                integ.step()
+                rec.record(integ.state, integ.z, integ.zdd)
+        except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
+            raise SimulationError(f"in-house model failed: {exc}") from exc
+        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     t = rec.time
     run = VehicleRun(
         time=t, channels=rec.channels, com=rec.com, cardan=cardan_angles(rec.rot), chassis_rotation=rec.rot,
