@@ -2,9 +2,10 @@
 
 * :func:`pendulum`: a bar swinging about a ground-fixed horizontal axis; independent
   coordinate: its angle (a relative-angle coordinate);
-* :func:`four_bar`: a planar four-bar (crank, coupler, rocker, with a spring-damper, as
-  in the paper's refs. [2, 3]), modelled spatially with revolute joints, which makes one
-  constraint redundant (the rank-robust path of :class:`~observer.matrix_r.MatrixR`).
+* :func:`four_bar`: a planar four-bar, a crank-rocker (crank, coupler, rocker, with a
+  spring-damper, as in the paper's refs. [2, 3]), modelled spatially with revolute joints,
+  which makes one constraint redundant (the rank-robust path of
+  :class:`~observer.matrix_r.MatrixR`).
 """
 
 from __future__ import annotations
@@ -73,17 +74,20 @@ def pendulum(length: float = 1.0, mass: float = 2.0, angle0: float = -0.5, g: fl
 
 
 def four_bar(spring: bool = True) -> Mechanism:
-    """Crank 1 m, coupler 2 m, rocker 1 m, ground 2 m: a parallelogram (singular at crank
-    angles 0 and pi), crank angle as independent coordinate; a spring-damper from the
-    ground to the coupler's midpoint."""
+    """A Grashof crank-rocker: ground 2 m, crank 1 m, rocker 1.5 m, coupler 1.80 m (set by
+    the design pose: crank vertical, rocker at 100 deg), so the crank turns fully without a
+    singular position; crank angle as independent coordinate; a spring-damper from the
+    ground to the coupler's midpoint, unstretched at the design pose."""
     system = MultibodySystem(gravity=(0.0, 0.0, -9.81))
     a0, b0 = np.array([0.0, 0.0, 0.0]), np.array([2.0, 0.0, 0.0])
-    crank_angle = np.pi / 2
+    crank_angle, rocker_angle, rocker_length = np.pi / 2, np.radians(100.0), 1.5
     a = a0 + np.array([np.cos(crank_angle), 0, np.sin(crank_angle)])
-    b = np.array([2.0, 0.0, 1.0])     # rocker vertical: coupler horizontal a -> b, length 2
+    b = b0 + rocker_length * np.array([np.cos(rocker_angle), 0.0, np.sin(rocker_angle)])
+    coupler_length = float(np.linalg.norm(b - a))
+    coupler_angle = float(np.arctan2(b[2] - a[2], b[0] - a[0]))
     crank = _add_bar(system, "crank", a0, crank_angle, 1.0, 1.0)
-    coupler = _add_bar(system, "coupler", a, 0.0, float(np.linalg.norm(b - a)), 2.0)
-    rocker = _add_bar(system, "rocker", b0, np.pi / 2, 1.0, 1.0)
+    coupler = _add_bar(system, "coupler", a, coupler_angle, coupler_length, 2.0)
+    rocker = _add_bar(system, "rocker", b0, rocker_angle, rocker_length, 1.5)
     theta = system.coordinates.add_scalar("theta", crank_angle)
     system.start_constraints()
     for body in (crank, coupler, rocker):
@@ -92,13 +96,15 @@ def four_bar(spring: bool = True) -> Mechanism:
     spherical(system.quadratic, "A0", crank.point((0, 0, 0)), constant(a0))
     spherical(system.quadratic, "B0", rocker.point((0, 0, 0)), constant(b0))
     spherical(system.quadratic, "A", coupler.point((0, 0, 0)), crank.point((1.0, 0, 0)))
-    spherical(system.quadratic, "B", coupler.point((2.0, 0, 0)), rocker.point((1.0, 0, 0)))
+    spherical(system.quadratic, "B", coupler.point((coupler_length, 0, 0)), rocker.point((rocker_length, 0, 0)))
     # crank angle measured from +x towards +z: v1 = cos(theta) e_x + sin(theta) e_z
     system.angles.add("theta", block(crank.axes[0]), constant(EX), constant(-EZ), theta,
                       w=block(crank.axes[2]).scaled(-1.0))
     if spring:
+        anchor = np.array([1.0, 0.0, -1.0])
+        middle = 0.5 * (a + b)
         system.forces.append(PointSpringDamper(
-            coupler.point((1.0, 0, 0)), constant((1.0, 0.0, -1.0)), stiffness=50.0, damping=2.0,
-            preload=0.0, length0=2.0))
+            coupler.point((0.5 * coupler_length, 0, 0)), constant(anchor), stiffness=400.0, damping=2.0,
+            preload=0.0, length0=float(np.linalg.norm(middle - anchor))))
     system.build()
     return Mechanism(system, MatrixR(system, (theta,)), {"crank": crank, "coupler": coupler, "rocker": rocker})

@@ -56,6 +56,7 @@ def _profile(params, maneuver, dt: float, t_end: float) -> str:
 
 
 def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
+    prov = provenance("studies.benchmark", argv)  # the code as it is when the run starts
     if args.repeats < 1:
         raise ValueError(f"--repeats = {args.repeats} must be at least 1")
     params = load_parameters(args.params)
@@ -74,7 +75,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     med = {key: statistics.median(r[key] for r in rows) for key in rows[0]}
     steps, sim_t = rows[0]["steps"], rows[0]["simulated_time_s"]
     summary = {
-        "provenance": provenance("studies.benchmark", argv),
+        "provenance": prov,
         "parameters": {"file": params.source}, "maneuver": {"file": maneuver.source},
         "dt": args.dt, "repeats": args.repeats, "steps": steps, "simulated_time_s": sim_t,
         "runs": rows,

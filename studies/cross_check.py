@@ -65,6 +65,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
+    prov = provenance("studies.cross_check", argv)  # the code as it is when the run starts
     params = load_parameters(args.params)
     maneuver = load_maneuver(args.maneuver)
     for dt in args.dts:
@@ -88,7 +89,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     main_dt = 0.001 if 0.001 in runs else sorted(runs)[len(runs) // 2]
     main = next(x for x in by_dt if x["dt"] == main_dt)
     summary = {
-        "provenance": provenance("studies.cross_check", argv),
+        "provenance": prov,
         "parameters": {"file": params.source, "name": params.name},
         "maneuver": {"file": maneuver.source, "name": maneuver.name},
         "reference_dt": main_dt,

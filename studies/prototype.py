@@ -47,6 +47,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
+    prov = provenance("studies.prototype", argv)  # the code as it is when the run starts
     params = load_parameters(args.params)
     maneuver = load_maneuver(args.maneuver)
     proto = Prototype(params, maneuver, args.dt)
@@ -54,7 +55,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     run = proto.simulate(args.t_end)
 
     summary: dict = {
-        "provenance": provenance("studies.prototype", argv),
+        "provenance": prov,
         "parameters": {"file": params.source, "name": params.name, "total_mass_kg": params.total_mass_kg},
         "maneuver": {"file": maneuver.source, "name": maneuver.name, "t_end_s": float(run.time[-1])},
         "dt": args.dt,

@@ -1,0 +1,260 @@
+"""The continuous extended Kalman filter observer on a matrix-R model (paper Sections 3-6).
+
+State ``x = (z, w)``, sensors ``y_hat`` of the independent positions: ``h(x) = z`` and
+``C = [I 0]`` (Eq. 11). With ``Delta = h(x) - y_hat`` the observer equations, Eq. (13),
+
+    dz/dt = w - K1 Delta,        Mbar dw/dt = Qbar - Mbar K2 Delta
+
+(Eq. (18) of the paper prints ``- Mbar Delta K2`` in the residual; Eqs. (13) and (19) fix
+the sign used here), are combined with the trapezoidal rule, Eqs. (14)-(17), into the
+position-level system of size n_i, Eq. (19)::
+
+    w_{n+1}   = 2/dt z - zhat_n + K1 Delta                  zhat_n = 2/dt z_n + zd_n
+    dw_{n+1}  = 2/dt w_{n+1} - what_n                      what_n = 2/dt w_n + dw_n
+    g(z)      = dt^2/4 [Mbar dw - Qbar + Mbar K2 Delta]_{n+1} = 0
+
+with the tangent of Eq. (20) for C1 = I, C2 = 0::
+
+    dg/dz = Mbar + dt/2 Mbar (K1 + dt/2 K2) + dt^2/4 R^T [K R + C R (2/dt + K1)]
+
+The gain ``K = P C^T Xi^{-1}`` comes from the Riccati equation (:mod:`observer.riccati`)
+with A of Eq. (10): ``A21 = -Mbar^{-1} R^T K R``, ``A22 = -Mbar^{-1} R^T C R`` (the
+paper's ``R_q`` and ``dR/dt`` terms omitted), K R and C R by forward differences along R.
+
+:class:`TwoSizeObserver` is the formulation of the paper's earlier works: the trapezoidal
+rule on both sets of Eq. (13), a Newton-Raphson of size 2 n_i. It gives the same
+estimates; it exists to show that, and what the reduction to n_i saves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as la
+
+from observer.integrator import NewtonError, newton
+from observer.matrix_r import KinematicState, MatrixR
+from observer.riccati import CovarianceError, check_covariance, kalman_gain, lyapunov_flow, riccati_step
+
+
+class MeasurementError(ValueError):
+    """A measurement sample is malformed: wrong size, NaN/Inf, or out of time order."""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One observer output: time, independent positions and velocities, covariance."""
+
+    t: float
+    z: np.ndarray
+    w: np.ndarray
+    p: np.ndarray
+    newton_iterations: int
+
+
+@dataclass
+class EKFObserver:
+    """Continuous EKF observer at position level, size n_i (Eq. 19).
+
+    Parameters
+    ----------
+    kinematics
+        Matrix-R solvers of the model.
+    z0, w0
+        Initial estimate of the independent positions and velocities.
+    dt
+        Fixed time step (the sensors' sampling period).
+    theta, xi, p0
+        Process, measurement and initial covariances (2n_i, n_i, 2n_i square, SPD).
+    """
+
+    kinematics: MatrixR
+    z0: np.ndarray
+    w0: np.ndarray
+    dt: float
+    theta: np.ndarray
+    xi: np.ndarray
+    p0: np.ndarray
+    t0: float = 0.0
+    tol: float = 1e-9
+    max_iter: int = 15
+    fd_step: float = 1e-7
+    counters: dict[str, int] = field(default_factory=lambda: {
+        "steps": 0, "newton_iterations": 0, "residual_evaluations": 0, "tangent_evaluations": 0,
+        "predict_only_steps": 0})
+
+    def __post_init__(self) -> None:
+        ni = self.kinematics.n_independent
+        if not (np.isfinite(self.dt) and self.dt > 0.0):
+            raise ValueError(f"time step dt = {self.dt!r} must be positive")
+        self.theta = check_covariance("Theta", self.theta, 2 * ni)
+        self.xi = check_covariance("Xi", self.xi, ni)
+        self.p = check_covariance("P0", self.p0, 2 * ni)
+        self.c = np.hstack([np.eye(ni), np.zeros((ni, ni))])
+        q0 = self.kinematics.system.coordinates.initial_vector()
+        self.t = self.t0
+        self.state = self.kinematics.kinematics(q0, np.asarray(self.z0, float), np.asarray(self.w0, float), self.t0)
+        self.z = self.state.q[self.kinematics.iz].copy()
+        self.w = np.asarray(self.w0, dtype=float).copy()
+        self.dw = self.kinematics.accelerations(self.state)
+        self.zd = self.w.copy()
+        self._blocks = self._linearization(self.state)
+
+    # ------------------------------------------------------------------ model pieces
+    def _linearization(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``Mbar``, ``R^T K R``, ``R^T C R`` and A (Eq. 10) at a state."""
+        self.counters["tangent_evaluations"] += 1
+        system = self.kinematics.system
+        q, qd, r, t = state.q, state.qd, state.r, state.t
+        q0 = system.applied_forces(q, qd, t)
+        eps = self.fd_step
+        kr = np.empty_like(r)
+        cr = np.empty_like(r)
+        for j in range(r.shape[1]):
+            kr[:, j] = -(system.applied_forces(q + eps * r[:, j], qd, t) - q0) / eps
+            cr[:, j] = -(system.applied_forces(q, qd + eps * r[:, j], t) - q0) / eps
+        mbar = r.T @ system.mass @ r
+        rkr, rcr = r.T @ kr, r.T @ cr
+        ni = r.shape[1]
+        a = np.zeros((2 * ni, 2 * ni))
+        a[:ni, ni:] = np.eye(ni)
+        a[ni:, :ni] = -la.solve(mbar, rkr, assume_a="pos")
+        a[ni:, ni:] = -la.solve(mbar, rcr, assume_a="pos")
+        return mbar, rkr, rcr, a
+
+    def _check_measurement(self, t: float, y: np.ndarray | None) -> np.ndarray | None:
+        if not np.isfinite(t) or abs(t - (self.t + self.dt)) > 1e-9 * max(1.0, abs(t)):
+            raise MeasurementError(
+                f"measurement at t = {t!r} s: expected the next sample at t = {self.t + self.dt:.9g} s "
+                f"(fixed step {self.dt} s, time stamps must increase by it)"
+            )
+        if y is None:
+            return None
+        y = np.asarray(y, dtype=float)
+        if y.shape != (self.kinematics.n_independent,):
+            raise MeasurementError(
+                f"measurement at t = {t:.6f} s has shape {y.shape}, expected ({self.kinematics.n_independent},)"
+            )
+        if not np.all(np.isfinite(y)):
+            bad = np.flatnonzero(~np.isfinite(y)).tolist()
+            raise MeasurementError(
+                f"measurement at t = {t:.6f} s has non-finite channels {bad}: pass y=None for a predict-only step"
+            )
+        return y
+
+    # ------------------------------------------------------------------ online API
+    def update(self, t: float, y: np.ndarray | None) -> Estimate:
+        """Feed the measurement ``y`` taken at ``t`` (one step after the last); get the estimate.
+
+        ``y=None`` (a missing sample) makes a predict-only step: the model runs on with
+        K = 0 and P grows by the Lyapunov flow alone.
+        """
+        y = self._check_measurement(t, y)
+        _, _, _, a = self._blocks
+        if y is None:
+            self.p = lyapunov_flow(self.p, a, self.theta, self.dt)
+            gain = np.zeros((2 * self.kinematics.n_independent, self.kinematics.n_independent))
+            y = np.zeros(self.kinematics.n_independent)
+            self.counters["predict_only_steps"] += 1
+        else:
+            self.p = riccati_step(self.p, a, self.c, self.theta, self.xi, self.dt)
+            gain = kalman_gain(self.p, self.c, self.xi)
+        try:
+            np.linalg.cholesky(self.p)
+        except np.linalg.LinAlgError:
+            raise CovarianceError(f"P lost positive definiteness at t = {t:.6f} s") from None
+        iterations = self._step_impl(t, y, gain)
+        self.counters["steps"] += 1
+        return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), iterations)
+
+    def _trial(self, z: np.ndarray, t: float, y: np.ndarray, k1: np.ndarray):
+        delta = z - y
+        w = 2.0 / self.dt * z - self._zhat + k1 @ delta
+        dw = 2.0 / self.dt * w - self._what
+        state = self.kinematics.kinematics(self._q_guess, z, w, t)
+        return state, delta, w, dw
+
+    def _step_impl(self, t: float, y: np.ndarray, gain: np.ndarray) -> int:
+        ni, dt = self.kinematics.n_independent, self.dt
+        k1, k2 = gain[:ni], gain[ni:]
+        has_measurement = bool(np.any(gain))
+        self._zhat = 2.0 / dt * self.z + self.zd
+        self._what = 2.0 / dt * self.w + self.dw
+        qdd = self.state.r @ self.dw + self.state.c
+        self._q_guess = self.state.q + dt * self.state.qd + 0.5 * dt**2 * qdd
+        mbar0, rkr, rcr, _ = self._blocks
+        # Eq. (20) with C1 = I, C2 = 0, at the linearization point of the last step
+        tangent = (mbar0 + 0.5 * dt * mbar0 @ (k1 + 0.5 * dt * k2)
+                   + 0.25 * dt**2 * (rkr + rcr @ (2.0 / dt * np.eye(ni) + k1)))
+        factor = la.lu_factor(tangent, check_finite=False)
+
+        def residual(z: np.ndarray) -> np.ndarray:
+            self.counters["residual_evaluations"] += 1
+            state, delta, _, dw = self._trial(z, t, y, k1)
+            mbar, qbar = self.kinematics.projected(state)
+            correction = mbar @ (k2 @ delta) if has_measurement else 0.0
+            return 0.25 * dt**2 * (mbar @ dw - qbar + correction)
+
+        z_pred = self.z + dt * self.zd + 0.5 * dt**2 * self.dw
+        converged, iterations, z = newton(residual, lambda r: la.lu_solve(factor, r, check_finite=False),
+                                          z_pred, self.tol, self.max_iter)
+        self.counters["newton_iterations"] += iterations
+        if not converged:
+            raise NewtonError(f"observer Newton-Raphson did not converge at t = {t:.6f} s "
+                              f"(step {self.counters['steps'] + 1}) in {iterations} iterations")
+        state, delta, w, dw = self._trial(z, t, y, k1)
+        self.t, self.z, self.w, self.dw, self.state = t, z, w, dw, state
+        self.zd = w - k1 @ delta
+        self._blocks = self._linearization(state)
+        return iterations
+
+
+@dataclass
+class TwoSizeObserver(EKFObserver):
+    """The 2 n_i formulation: trapezoidal rule on both sets of Eq. (13), unknowns (z, w).
+
+    Residual ``r1 = z - z_n - dt/2 (zd_n + w - K1 Delta)``,
+    ``r2 = w - w_n - dt/2 (dw_n + Mbar^{-1} (Qbar - Mbar K2 Delta))``, solved by Newton with
+    a forward-difference Jacobian of size 2 n_i (refreshed every step).
+    """
+
+    def _step_impl(self, t: float, y: np.ndarray, gain: np.ndarray) -> int:
+        ni, dt = self.kinematics.n_independent, self.dt
+        k1, k2 = gain[:ni], gain[ni:]
+        qdd = self.state.r @ self.dw + self.state.c
+        self._q_guess = self.state.q + dt * self.state.qd + 0.5 * dt**2 * qdd
+
+        def accel(z: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, KinematicState]:
+            state = self.kinematics.kinematics(self._q_guess, z, w, t)
+            mbar, qbar = self.kinematics.projected(state)
+            return la.solve(mbar, qbar, assume_a="pos") - k2 @ (z - y), state
+
+        def residual(x: np.ndarray) -> np.ndarray:
+            self.counters["residual_evaluations"] += 1
+            z, w = x[:ni], x[ni:]
+            dw, _ = accel(z, w)
+            return np.concatenate([
+                z - self.z - 0.5 * dt * (self.zd + w - k1 @ (z - y)),
+                w - self.w - 0.5 * dt * (self.dw + dw),
+            ])
+
+        x0 = np.concatenate([self.z + dt * self.zd + 0.5 * dt**2 * self.dw, self.w + dt * self.dw])
+        r0 = residual(x0)
+        jac = np.empty((2 * ni, 2 * ni))
+        for j in range(2 * ni):
+            dx = np.zeros(2 * ni)
+            dx[j] = self.fd_step
+            jac[:, j] = (residual(x0 + dx) - r0) / self.fd_step
+        factor = la.lu_factor(jac, check_finite=False)
+        converged, iterations, x = newton(residual, lambda r: la.lu_solve(factor, r, check_finite=False),
+                                          x0, self.tol, self.max_iter)
+        self.counters["newton_iterations"] += iterations
+        if not converged:
+            raise NewtonError(f"2n_i observer Newton-Raphson did not converge at t = {t:.6f} s")
+        z, w = x[:ni], x[ni:]
+        dw, state = accel(z, w)
+        self.t, self.z, self.w, self.dw, self.state = t, z, w, dw, state
+        self.zd = w - k1 @ (z - y)
+        self._blocks = self._linearization(state)
+        return iterations

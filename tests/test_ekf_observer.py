@@ -1,0 +1,89 @@
+"""The EKF observer on the four-bar: tracking, convergence, n_i against 2 n_i, bad input."""
+
+import numpy as np
+import pytest
+
+from observer.ekf import EKFObserver, MeasurementError, TwoSizeObserver
+from observer.integrator import TrapezoidalIntegrator
+from observer.mechanisms import four_bar
+from observer.riccati import CovarianceError
+
+DT = 1e-3
+THETA0 = np.pi / 2 + 0.4
+
+
+def _truth(steps: int):
+    """The four-bar released at THETA0: the 'prototype' (same model, exact sensors)."""
+    mech = four_bar()
+    integ = TrapezoidalIntegrator(mech.kinematics, np.array([THETA0]), np.array([0.0]), DT, tol=1e-10)
+    out = [(integ.t, integ.z.copy(), integ.zd.copy())]
+    for _ in range(steps):
+        integ.step()
+        out.append((integ.t, integ.z.copy(), integ.zd.copy()))
+    return out
+
+
+def _observer(cls=EKFObserver, z0=THETA0, w0=0.0, xi=1e-6):
+    mech = four_bar()
+    return cls(mech.kinematics, np.array([z0]), np.array([w0]), DT,
+               theta=np.diag([1e-8, 1e-2]), xi=np.array([[xi]]), p0=np.diag([1e-2, 1.0]), tol=1e-10)
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return _truth(1500)
+
+
+def test_perfect_model_and_sensors_stay_on_the_prototype(truth):
+    """The same model, exact initial state and sensors: the estimate stays on the truth to
+    the level at which the truth itself depends on its Newton tolerance (1e-10 against
+    1e-12 moves this swing by 1e-6 rad over 0.8 s)."""
+    obs = _observer()
+    errors = [abs(obs.update(t, z).z[0] - z[0]) for t, z, _ in truth[1:]]
+    assert max(errors) < 2e-6
+    assert np.ptp([z[0] for _, z, _ in truth]) > 0.3      # it really moved
+
+
+def test_converges_from_a_wrong_initial_state(truth):
+    obs = _observer(z0=THETA0 + 0.15, w0=1.0)
+    est = [obs.update(t, z) for t, z, _ in truth[1:]]
+    err = np.array([abs(e.z[0] - z[0]) for e, (_, z, _) in zip(est, truth[1:])])
+    err_w = np.array([abs(e.w[0] - w[0]) for e, (_, _, w) in zip(est, truth[1:])])
+    assert err[0] > 0.1
+    assert err[-200:].max() < 1e-4 and err_w[-200:].max() < 1e-2
+    # the covariance of the position shrinks towards the measurement's
+    assert est[-1].p[0, 0] < 1e-2 * obs.p0[0, 0]
+
+
+def test_ni_and_2ni_formulations_give_the_same_estimates(truth):
+    a, b = _observer(z0=THETA0 + 0.05), _observer(TwoSizeObserver, z0=THETA0 + 0.05)
+    for t, z, _ in truth[1:400]:
+        ea, eb = a.update(t, z), b.update(t, z)
+        assert abs(ea.z[0] - eb.z[0]) < 1e-8 and abs(ea.w[0] - eb.w[0]) < 1e-6
+    np.testing.assert_allclose(ea.p, eb.p, rtol=1e-6)
+
+
+def test_missing_sample_is_a_predict_only_step(truth):
+    obs = _observer()
+    (t1, z1, _), (t2, _, _) = truth[1], truth[2]
+    p1 = obs.update(t1, z1).p
+    p2 = obs.update(t2, None).p
+    assert p2[0, 0] > p1[0, 0]          # no measurement: the uncertainty grows
+    assert obs.counters["predict_only_steps"] == 1
+
+
+@pytest.mark.parametrize("t_offset, y, message", [
+    (0.0, np.array([1.0, 2.0]), "shape"),
+    (0.0, np.array([np.nan]), "non-finite channels"),
+    (-2e-3, np.array([1.0]), "time stamps must increase"),
+    (5e-3, np.array([1.0]), "expected the next sample"),
+])
+def test_bad_measurements_are_refused(t_offset, y, message):
+    obs = _observer()
+    with pytest.raises(MeasurementError, match=message):
+        obs.update(DT + t_offset, y)
+
+
+def test_covariances_are_checked():
+    with pytest.raises(CovarianceError, match="Xi is not positive definite"):
+        _observer(xi=-1.0)

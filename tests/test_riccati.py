@@ -1,0 +1,91 @@
+"""The covariance of the continuous filter against the Kalman-Bucy solution."""
+
+import numpy as np
+import pytest
+import scipy.linalg as la
+
+from observer.riccati import (
+    CovarianceError, check_covariance, kalman_gain, lyapunov_flow, measurement_flow, riccati_step,
+)
+
+
+def _system():
+    """A damped oscillator (a quarter car) with a position sensor: x = (z, w)."""
+    k, c, m = 2.0e4, 1.5e3, 400.0
+    a = np.array([[0.0, 1.0], [-k / m, -c / m]])
+    cm = np.array([[1.0, 0.0]])
+    theta = np.diag([1e-8, 1e-2])
+    xi = np.array([[1e-6]])
+    return a, cm, theta, xi
+
+
+def _steady_state(dt: float, steps: int) -> np.ndarray:
+    a, c, theta, xi = _system()
+    p = np.eye(2) * 1e-2
+    for _ in range(steps):
+        p = riccati_step(p, a, c, theta, xi, dt)
+    return p
+
+
+def test_gain_converges_to_the_kalman_bucy_gain():
+    a, c, theta, xi = _system()
+    p_are = la.solve_continuous_are(a.T, c.T, theta, xi)
+    k_are = kalman_gain(p_are, c, xi)
+    p = _steady_state(1e-3, 5000)
+    np.testing.assert_allclose(kalman_gain(p, c, xi), k_are, rtol=2e-3)
+    # a steady state: one more step changes nothing
+    np.testing.assert_allclose(riccati_step(p, a, c, theta, xi, 1e-3), p, rtol=1e-9)
+
+
+def test_splitting_is_second_order():
+    a, c, theta, xi = _system()
+    k_are = kalman_gain(la.solve_continuous_are(a.T, c.T, theta, xi), c, xi)
+    errors = [np.abs(kalman_gain(_steady_state(dt, int(5.0 / dt)), c, xi) - k_are).max() for dt in (4e-3, 2e-3, 1e-3)]
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all((orders > 1.8) & (orders < 2.2)), orders
+
+
+def test_flows_are_exact():
+    a, c, theta, xi = _system()
+    rng = np.random.default_rng(11)
+    l = rng.normal(size=(2, 2))
+    p = l @ l.T + np.eye(2)
+    tau = 0.01
+    # measurement flow: information form
+    info = la.inv(p) + tau * c.T @ la.inv(xi) @ c
+    np.testing.assert_allclose(measurement_flow(p, c, xi, tau), la.inv(info), rtol=1e-10)
+    # Lyapunov flow against a fine Runge-Kutta integration of dP/dt = A P + P A^T + Theta
+    def rhs(x):
+        return a @ x + x @ a.T + theta
+    x, h = p.copy(), tau / 2000
+    for _ in range(2000):
+        k1 = rhs(x); k2 = rhs(x + 0.5 * h * k1); k3 = rhs(x + 0.5 * h * k2); k4 = rhs(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    np.testing.assert_allclose(lyapunov_flow(p, a, theta, tau), x, rtol=1e-9)
+
+
+def test_stable_and_positive_definite_for_a_stiff_system():
+    """Explicit Euler on the Riccati equation diverges here at 1 ms; the split step does not."""
+    a = np.diag([-5000.0, -1.0])
+    c = np.eye(2)
+    theta, xi = np.eye(2), np.eye(2) * 1e-3
+    p = np.eye(2)
+    for _ in range(200):
+        p = riccati_step(p, a, c, theta, xi, 1e-3)
+        check_covariance("P", p)
+    p_euler = np.eye(2)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(200):
+            p_euler = p_euler + 1e-3 * (a @ p_euler + p_euler @ a.T - p_euler @ c.T @ la.inv(xi) @ c @ p_euler + theta)
+    assert not np.all(np.isfinite(p_euler)) or np.abs(p_euler).max() > 1e6
+
+
+@pytest.mark.parametrize("bad, message", [
+    (np.array([[1.0, 2.0], [0.0, 1.0]]), "not symmetric"),
+    (np.array([[1.0, 0.0], [0.0, -1.0]]), "not positive definite"),
+    (np.array([[1.0, np.nan], [np.nan, 1.0]]), "non-finite"),
+    (np.eye(3), "size 2"),
+])
+def test_bad_covariances_are_named(bad, message):
+    with pytest.raises(CovarianceError, match=f"Xi .*{message}|Xi {message}|{message}"):
+        check_covariance("Xi", bad, 2)
