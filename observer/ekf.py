@@ -183,11 +183,7 @@ class EKFObserver:
         self._what = 2.0 / dt * self.w + self.dw
         qdd = self.state.r @ self.dw + self.state.c
         self._q_guess = self.state.q + dt * self.state.qd + 0.5 * dt**2 * qdd
-        mbar0, rkr, rcr, _ = self._blocks
-        # Eq. (20) with C1 = I, C2 = 0, at the linearization point of the last step
-        tangent = (mbar0 + 0.5 * dt * mbar0 @ (k1 + 0.5 * dt * k2)
-                   + 0.25 * dt**2 * (rkr + rcr @ (2.0 / dt * np.eye(ni) + k1)))
-        factor = la.lu_factor(tangent, check_finite=False)
+        z_pred = self.z + dt * self.zd + 0.5 * dt**2 * self.dw
 
         def residual(z: np.ndarray) -> np.ndarray:
             self.counters["residual_evaluations"] += 1
@@ -196,18 +192,29 @@ class EKFObserver:
             correction = mbar @ (k2 @ delta) if has_measurement else 0.0
             return 0.25 * dt**2 * (mbar @ dw - qbar + correction)
 
-        z_pred = self.z + dt * self.zd + 0.5 * dt**2 * self.dw
-        converged, iterations, z = newton(residual, lambda r: la.lu_solve(factor, r, check_finite=False),
-                                          z_pred, self.tol, self.max_iter)
-        self.counters["newton_iterations"] += iterations
+        total = 0
+        for attempt in range(2):
+            if attempt == 1:   # stale linearization: refresh it at the prediction
+                self._blocks = self._linearization(self._trial(z_pred, t, y, k1)[0])
+            mbar0, rkr, rcr, _ = self._blocks
+            # Eq. (20) with C1 = I, C2 = 0
+            tangent = (mbar0 + 0.5 * dt * mbar0 @ (k1 + 0.5 * dt * k2)
+                       + 0.25 * dt**2 * (rkr + rcr @ (2.0 / dt * np.eye(ni) + k1)))
+            factor = la.lu_factor(tangent, check_finite=False)
+            converged, iterations, z = newton(residual, lambda r: la.lu_solve(factor, r, check_finite=False),
+                                              z_pred, self.tol, self.max_iter, contraction_limit=0.8)
+            total += iterations
+            if converged:
+                break
+        self.counters["newton_iterations"] += total
         if not converged:
             raise NewtonError(f"observer Newton-Raphson did not converge at t = {t:.6f} s "
-                              f"(step {self.counters['steps'] + 1}) in {iterations} iterations")
+                              f"(step {self.counters['steps'] + 1}) in {total} iterations, tangent refreshed")
         state, delta, w, dw = self._trial(z, t, y, k1)
         self.t, self.z, self.w, self.dw, self.state = t, z, w, dw, state
         self.zd = w - k1 @ delta
         self._blocks = self._linearization(state)
-        return iterations
+        return total
 
 
 @dataclass

@@ -123,3 +123,51 @@ def simulate_model(
     )
     run.check_finite()
     return run
+
+
+def simulate_observer(
+    params: VehicleParameters,
+    maneuver: Maneuver,
+    measurements: VehicleRun,
+    covariances=None,
+    z0: np.ndarray | None = None,
+) -> tuple[VehicleRun, dict]:
+    """The paper's "observer": the model corrected by the EKF with the 14 measured channels.
+
+    ``measurements`` is a recorded run (the prototype's); its channels at t_1, t_2, ... are
+    fed one by one through :meth:`observer.ekf.EKFObserver.update`. The observer starts
+    from the model's own static equilibrium (or ``z0``) at rest.
+
+    Returns the estimated run and the observer's counters.
+    """
+    from observer.covariances import ObserverCovariances
+    from observer.ekf import EKFObserver
+
+    cov = covariances or ObserverCovariances(dt=measurements.dt)
+    car = build_car(params, maneuver)
+    z_start = model_static_state(car) if z0 is None else np.asarray(z0, dtype=float)
+    steps = len(measurements.time) - 1
+    with threadpool_limits(limits=1, user_api="blas"):
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        obs = EKFObserver(car.kinematics, z_start, np.zeros(14), measurements.dt, cov.theta, cov.xi, cov.p0,
+                          t0=float(measurements.time[0]))
+        rec = _Recorder(car, steps)
+        rec.record(obs.state, obs.z, obs.dw)
+        try:
+            for k in range(1, steps + 1):
+                obs.update(float(measurements.time[k]), measurements.channels[k])
+                rec.record(obs.state, obs.z, obs.dw)
+        except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
+            raise SimulationError(f"observer failed: {exc}") from exc
+        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    t = rec.time
+    run = VehicleRun(
+        time=t, channels=rec.channels, com=rec.com, cardan=cardan_angles(rec.rot), chassis_rotation=rec.rot,
+        com_velocity=rec.com_vel, com_acceleration=rec.com_acc, chassis_angular_velocity=rec.omega,
+        tire_force=rec.tire, wheel_angular_velocity=rec.wheel_omega, rack=rec.rack,
+        rack_input=np.asarray(maneuver.rack_m.value(t)), torque_input=np.asarray(maneuver.rear_torque_N_m.value(t)),
+        dt=measurements.dt, steps=steps, cpu_time_s=cpu, wall_time_s=wall,
+        newton_iterations=obs.counters["newton_iterations"], jacobian_evaluations=obs.counters["tangent_evaluations"],
+    )
+    run.check_finite()
+    return run, dict(obs.counters)

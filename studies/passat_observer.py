@@ -1,0 +1,175 @@
+"""The paper's study: ``python -m studies.passat_observer``.
+
+Three runs on the maneuver (paper Section 7):
+
+* prototype: the Exudyn car with the nominal parameters (the "real car");
+* model: the in-house matrix-R model with 100 kg more on the chassis, inputs only;
+* observer: the same model corrected by the continuous EKF with the prototype's 14
+  noise-free position measurements (Section 5), one sample per step.
+
+Writes ``--out`` (default ``results/passat_observer/``): ``figure3.png`` (inputs),
+``figure4.png`` (chassis CoM x, y, z and Cardan angles of the three runs), ``table1.md``
+(CPU time and Newton iterations beside the paper's), ``summary.json`` (all of it, plus the
+RMS and maximum error of the model and of the observer against the prototype for each
+Fig. 4 quantity and each channel), with the command, revision, parameters and date.
+
+The prototype run is cached in ``--cache-dir`` (default ``.cache/passat_observer/``) and reused when the parameter
+file, the maneuver file, the step, the end time and the prototype's code are unchanged;
+the study says when it does. ``--no-cache`` forces a new run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from observer.covariances import ObserverCovariances
+from observer.simulate import simulate_model, simulate_observer
+from studies.provenance import REPO_ROOT, atomic_output, provenance, write_json
+from vehicle.maneuver import ManeuverError, load_maneuver
+from vehicle.parameters import ParameterError, load_parameters
+from vehicle.prototype import Prototype
+from vehicle.run import SimulationError, VehicleRun
+from vehicle.run_plots import BODY_QUANTITIES, body_quantities, plot_body_overlay, plot_inputs
+
+DEFAULT_OUT = Path("results/passat_observer")
+DEFAULT_CACHE = REPO_ROOT / ".cache" / "passat_observer"
+PAPER_TABLE1 = {"prototype": (48.09, 22938), "model": (48.06, 22935), "observer": (228.37, 113817)}
+
+
+def errors(reference: VehicleRun, run: VehicleRun) -> dict:
+    """RMS and max error of ``run`` against ``reference``: Fig. 4 quantities and channels."""
+    ref, oth = body_quantities(reference), body_quantities(run)
+    out = {}
+    for key, _ in BODY_QUANTITIES:
+        d = oth[key] - ref[key]
+        out[key] = {"rms": float(np.sqrt(np.mean(d**2))), "max": float(np.abs(d).max())}
+    channels = {}
+    for k, name in enumerate(reference.channel_names):
+        d = run.channels[:, k] - reference.channels[:, k]
+        channels[name] = {"rms": float(np.sqrt(np.mean(d**2))), "max": float(np.abs(d).max())}
+    out["channels"] = channels
+    return out
+
+
+def _cache_key(params_file: str, maneuver_file: str, dt: float, t_end: float | None) -> str:
+    h = hashlib.sha256()
+    for path in (params_file, maneuver_file, Path(__file__).parents[1] / "vehicle" / "prototype.py",
+                 Path(__file__).parents[1] / "vehicle" / "tire.py"):
+        h.update(Path(path).read_bytes())
+    h.update(repr((dt, t_end)).encode())
+    return h.hexdigest()
+
+
+def prototype_run(params, maneuver, dt: float, t_end: float | None, cache: Path | None) -> tuple[VehicleRun, bool]:
+    """The prototype's run, from the cache folder when its inputs are unchanged (None: no cache)."""
+    key = _cache_key(params.source, maneuver.source, dt, t_end)
+    if cache is None:
+        return Prototype(params, maneuver, dt).simulate(t_end), False
+    run_file, key_file = cache / "prototype.npz", cache / "prototype.key"
+    if run_file.is_file() and key_file.is_file() and key_file.read_text() == key:
+        return VehicleRun.load_npz(run_file), True
+    run = Prototype(params, maneuver, dt).simulate(t_end)
+    cache.mkdir(parents=True, exist_ok=True)
+    run.save_npz(run_file)
+    key_file.write_text(key)
+    return run, False
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="python -m studies.passat_observer", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--params", type=Path, default=None)
+    ap.add_argument("--maneuver", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--t-end", type=float, default=None)
+    ap.add_argument("--dt", type=float, default=1e-3)
+    ap.add_argument("--xi-scale", type=float, default=1.0, help="factor on the measurement covariance Xi")
+    ap.add_argument("--no-cache", action="store_true", help="run the prototype even if a cached run matches")
+    ap.add_argument("--cache-dir", type=Path, default=DEFAULT_CACHE, help="where the prototype run is cached")
+    return ap.parse_args(argv)
+
+
+def _table(runs: dict[str, VehicleRun], cached: bool) -> str:
+    lines = [
+        "| run | CPU time (s) | Newton iterations | iterations per step | CPU / simulated time "
+        "| paper: CPU time (s) | paper: iterations |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, run in runs.items():
+        sim_t = float(run.time[-1] - run.time[0])
+        cpu, its = PAPER_TABLE1[name]
+        lines.append(f"| {name} | {run.cpu_time_s:.2f} | {run.newton_iterations} | "
+                     f"{run.newton_iterations / run.steps:.2f} | {run.cpu_time_s / sim_t:.2f} | {cpu:.2f} | {its} |")
+    lines.append("")
+    lines.append("Paper: Intel Core 2 Duo E6550 at 2.33 GHz. Here: CPU times on this project's shared "
+                 "2-core machine, one run at a time (the benchmark study measures ratios side by side).")
+    if cached:
+        lines.append("The prototype's row is from a cached run with the same inputs, parameters and code.")
+    return "\n".join(lines) + "\n"
+
+
+def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
+    prov = provenance("studies.passat_observer", argv)
+    params = load_parameters(args.params)
+    model_params = params.with_extra_chassis_mass(100.0)
+    maneuver = load_maneuver(args.maneuver)
+    covariances = ObserverCovariances(dt=args.dt, xi_scale=args.xi_scale)
+    proto, cached = prototype_run(params, maneuver, args.dt, args.t_end, None if args.no_cache else args.cache_dir)
+    print(f"prototype: {'cached run reused' if cached else 'run'}, CPU {proto.cpu_time_s:.1f} s", flush=True)
+    model = simulate_model(model_params, maneuver, args.dt, args.t_end)
+    print(f"model: CPU {model.cpu_time_s:.1f} s", flush=True)
+    observer, counters = simulate_observer(model_params, maneuver, proto, covariances)
+    print(f"observer: CPU {observer.cpu_time_s:.1f} s", flush=True)
+    runs = {"prototype": proto, "model": model, "observer": observer}
+    summary = {
+        "provenance": prov,
+        "parameters": {"file": params.source, "prototype_total_mass_kg": params.total_mass_kg,
+                       "model_total_mass_kg": model_params.total_mass_kg},
+        "maneuver": {"file": maneuver.source, "name": maneuver.name},
+        "dt": args.dt,
+        "prototype_cached": cached,
+        "covariances": {"sensor_std": covariances.sensor_std, "position_process_std": covariances.position_process_std,
+                        "velocity_process_std": covariances.velocity_process_std,
+                        "initial_position_std": covariances.initial_position_std,
+                        "initial_velocity_std": covariances.initial_velocity_std, "xi_scale": covariances.xi_scale},
+        "runs": {name: {"cpu_time_s": r.cpu_time_s, "newton_iterations": r.newton_iterations, "steps": r.steps,
+                        "iterations_per_step": r.newton_iterations / r.steps,
+                        "real_time_factor": r.cpu_time_s / float(r.time[-1] - r.time[0])}
+                 for name, r in runs.items()},
+        "paper_table1": {k: {"cpu_time_s": v[0], "newton_iterations": v[1]} for k, v in PAPER_TABLE1.items()},
+        "observer_to_model_cpu_ratio": observer.cpu_time_s / model.cpu_time_s,
+        "observer_counters": counters,
+        "errors": {"model": errors(proto, model), "observer": errors(proto, observer)},
+    }
+    with atomic_output(args.out) as tmp:
+        plot_inputs(maneuver, tmp / "figure3.png")
+        plot_body_overlay(runs, tmp / "figure4.png",
+                          title="prototype (Exudyn), model (+100 kg) and observer (EKF, 14 position sensors)")
+        (tmp / "table1.md").write_text(f"<!-- {prov['command']} @ {prov['git_revision']} -->\n" + _table(runs, cached))
+        write_json(tmp / "summary.json", summary)
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        summary = run_study(args, argv)
+    except (ParameterError, ManeuverError, SimulationError, ValueError) as exc:
+        print(f"studies.passat_observer: error: {exc}", file=sys.stderr)
+        return 2
+    e = summary["errors"]
+    for key in ("com_z", "pitch"):
+        print(f"{key}: max error model {e['model'][key]['max']:.4g}, observer {e['observer'][key]['max']:.4g}")
+    print(json.dumps(summary["runs"], indent=1))
+    print(f"wrote {args.out}/")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
