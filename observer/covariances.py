@@ -17,7 +17,7 @@ bias (the paper's trade-off in Section 7).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -105,18 +105,8 @@ class EKFObserver:
     def _linearization(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``Mbar``, ``R^T K R``, ``R^T C R`` and A (Eq. 10) at a state."""
         self.counters["tangent_evaluations"] += 1
-        system = self.kinematics.system
-        q, qd, r, t = state.q, state.qd, state.r, state.t
-        q0 = system.applied_forces(q, qd, t)
-        eps = self.fd_step
-        kr = np.empty_like(r)
-        cr = np.empty_like(r)
-        for j in range(r.shape[1]):
-            kr[:, j] = -(system.applied_forces(q + eps * r[:, j], qd, t) - q0) / eps
-            cr[:, j] = -(system.applied_forces(q, qd + eps * r[:, j], t) - q0) / eps
-        mbar = r.T @ system.mass @ r
-        rkr, rcr = r.T @ kr, r.T @ cr
-        ni = r.shape[1]
+        mbar, rkr, rcr = self.kinematics.projected_stiffness_damping(state, self.fd_step)
+        ni = rkr.shape[0]
         a = np.zeros((2 * ni, 2 * ni))
         a[:ni, ni:] = np.eye(ni)
         a[ni:, :ni] = -la.solve(mbar, rkr, assume_a="pos")
@@ -201,7 +191,7 @@ class EKFObserver:
             tangent = (mbar0 + 0.5 * dt * mbar0 @ (k1 + 0.5 * dt * k2)
                        + 0.25 * dt**2 * (rkr + rcr @ (2.0 / dt * np.eye(ni) + k1)))
             factor = la.lu_factor(tangent, check_finite=False)
-            converged, iterations, z = newton(residual, lambda r: la.lu_solve(factor, r, check_finite=False),
+            converged, iterations, z = newton(residual, lambda r, f=factor: la.lu_solve(f, r, check_finite=False),
                                               z_pred, self.tol, self.max_iter, contraction_limit=0.8)
             total += iterations
             if converged:

@@ -129,17 +129,8 @@ class TrapezoidalIntegrator:
     def _tangent_matrix(self, state: KinematicState) -> np.ndarray:
         """Eq. (20) with K_1 = K_2 = 0 (see the module docstring)."""
         self.counters["tangent_evaluations"] += 1
-        system = self.kinematics.system
-        q, qd, r, t = state.q, state.qd, state.r, state.t
-        q0 = system.applied_forces(q, qd, t)
-        eps = self.fd_step
-        kr = np.empty_like(r)
-        cr = np.empty_like(r)
-        for j in range(r.shape[1]):
-            kr[:, j] = -(system.applied_forces(q + eps * r[:, j], qd, t) - q0) / eps
-            cr[:, j] = -(system.applied_forces(q, qd + eps * r[:, j], t) - q0) / eps
-        mbar = r.T @ system.mass @ r
-        return mbar + 0.25 * self.dt**2 * (r.T @ (kr + 2.0 / self.dt * cr))
+        mbar, rkr, rcr = self.kinematics.projected_stiffness_damping(state, self.fd_step)
+        return mbar + 0.25 * self.dt**2 * (rkr + 2.0 / self.dt * rcr)
 
     def _factor_tangent(self, state: KinematicState) -> None:
         self.counters["tangent_factorizations"] += 1

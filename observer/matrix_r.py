@@ -154,6 +154,23 @@ class MatrixR:
         qbar = state.r.T @ (self.system.applied_forces(state.q, state.qd, state.t) - m @ state.c)
         return mbar, qbar
 
+    def projected_stiffness_damping(self, state: KinematicState, eps: float = 1e-7) -> tuple[np.ndarray, ...]:
+        """``Mbar``, ``R^T K R`` and ``R^T C R`` with ``K = -dQ/dq``, ``C = -dQ/dqd``.
+
+        K R and C R by forward differences of the applied forces along the columns of R
+        (one force evaluation per independent coordinate and per matrix), as Eqs. (10)
+        and (20) need them.
+        """
+        system = self.system
+        q, qd, r, t = state.q, state.qd, state.r, state.t
+        q0 = system.applied_forces(q, qd, t)
+        kr = np.empty_like(r)
+        cr = np.empty_like(r)
+        for j in range(r.shape[1]):
+            kr[:, j] = -(system.applied_forces(q + eps * r[:, j], qd, t) - q0) / eps
+            cr[:, j] = -(system.applied_forces(q, qd + eps * r[:, j], t) - q0) / eps
+        return r.T @ system.mass @ r, r.T @ kr, r.T @ cr
+
     def accelerations(self, state: KinematicState) -> np.ndarray:
         """Eq. (6): ``zdd = Mbar^{-1} Qbar``; a singular Mbar raises."""
         mbar, qbar = self.projected(state)

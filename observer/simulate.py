@@ -47,6 +47,21 @@ class _Recorder:
         self.rack = np.empty(n)
         self.k = 0
 
+    def run(self, maneuver: Maneuver, dt: float, cpu: float, wall: float, newton: int, jacobians: int) -> VehicleRun:
+        """The recorded arrays as a checked :class:`VehicleRun`."""
+        t = self.time
+        run = VehicleRun(
+            time=t, channels=self.channels, com=self.com, cardan=cardan_angles(self.rot), chassis_rotation=self.rot,
+            com_velocity=self.com_vel, com_acceleration=self.com_acc, chassis_angular_velocity=self.omega,
+            tire_force=self.tire, wheel_angular_velocity=self.wheel_omega, rack=self.rack,
+            rack_input=np.asarray(maneuver.rack_m.value(t)),
+            torque_input=np.asarray(maneuver.rear_torque_N_m.value(t)),
+            dt=dt, steps=len(t) - 1, cpu_time_s=cpu, wall_time_s=wall,
+            newton_iterations=newton, jacobian_evaluations=jacobians,
+        )
+        run.check_finite()
+        return run
+
     def record(self, state: KinematicState, z: np.ndarray, zdd: np.ndarray) -> None:
         car, k = self.car, self.k
         q, qd = state.q, state.qd
@@ -111,18 +126,8 @@ def simulate_model(
         except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
             raise SimulationError(f"in-house model failed: {exc}") from exc
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-    t = rec.time
-    run = VehicleRun(
-        time=t, channels=rec.channels, com=rec.com, cardan=cardan_angles(rec.rot), chassis_rotation=rec.rot,
-        com_velocity=rec.com_vel, com_acceleration=rec.com_acc, chassis_angular_velocity=rec.omega,
-        tire_force=rec.tire, wheel_angular_velocity=rec.wheel_omega, rack=rec.rack,
-        rack_input=np.asarray(maneuver.rack_m.value(t)), torque_input=np.asarray(maneuver.rear_torque_N_m.value(t)),
-        dt=dt, steps=steps, cpu_time_s=cpu, wall_time_s=wall,
-        newton_iterations=integ.counters["newton_iterations"],
-        jacobian_evaluations=integ.counters["tangent_evaluations"],
-    )
-    run.check_finite()
-    return run
+    return rec.run(maneuver, dt, cpu, wall, integ.counters["newton_iterations"],
+                   integ.counters["tangent_evaluations"])
 
 
 def simulate_observer(
@@ -160,14 +165,6 @@ def simulate_observer(
         except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
             raise SimulationError(f"observer failed: {exc}") from exc
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-    t = rec.time
-    run = VehicleRun(
-        time=t, channels=rec.channels, com=rec.com, cardan=cardan_angles(rec.rot), chassis_rotation=rec.rot,
-        com_velocity=rec.com_vel, com_acceleration=rec.com_acc, chassis_angular_velocity=rec.omega,
-        tire_force=rec.tire, wheel_angular_velocity=rec.wheel_omega, rack=rec.rack,
-        rack_input=np.asarray(maneuver.rack_m.value(t)), torque_input=np.asarray(maneuver.rear_torque_N_m.value(t)),
-        dt=measurements.dt, steps=steps, cpu_time_s=cpu, wall_time_s=wall,
-        newton_iterations=obs.counters["newton_iterations"], jacobian_evaluations=obs.counters["tangent_evaluations"],
-    )
-    run.check_finite()
+    run = rec.run(maneuver, measurements.dt, cpu, wall, obs.counters["newton_iterations"],
+                  obs.counters["tangent_evaluations"])
     return run, dict(obs.counters)

@@ -18,15 +18,14 @@ import cProfile
 import io
 import pstats
 import statistics
-import sys
 from pathlib import Path
 
 from observer.simulate import simulate_model
+from studies.cli import run_main
 from studies.provenance import atomic_output, provenance, write_json
-from vehicle.maneuver import ManeuverError, load_maneuver
-from vehicle.parameters import ParameterError, load_parameters
+from vehicle.maneuver import load_maneuver
+from vehicle.parameters import load_parameters
 from vehicle.prototype import Prototype
-from vehicle.run import SimulationError
 
 DEFAULT_OUT = Path("results/benchmark")
 
@@ -108,15 +107,13 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     return summary
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    try:
-        run_study(args, argv)
-    except (ParameterError, ManeuverError, SimulationError, ValueError) as exc:
-        print(f"studies.benchmark: error: {exc}", file=sys.stderr)
-        return 2
+def report(summary: dict, args: argparse.Namespace) -> None:
+    """What the study prints when it has written its results."""
     print(f"wrote {args.out}/")
-    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_main("studies.benchmark", argv, parse_args, run_study, report)
 
 
 if __name__ == "__main__":

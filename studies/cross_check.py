@@ -15,16 +15,16 @@ the command, revision, parameters and date).
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from observer.car import build_car
 from observer.simulate import simulate_model
+from studies.cli import run_main
 from studies.provenance import atomic_output, provenance, write_json
-from vehicle.maneuver import ManeuverError, load_maneuver
-from vehicle.parameters import ParameterError, load_parameters
+from vehicle.maneuver import load_maneuver
+from vehicle.parameters import load_parameters
 from vehicle.prototype import Prototype
 from vehicle.run import SimulationError, VehicleRun
 from vehicle.run_plots import plot_body_overlay, plot_channel_overlay, plot_differences
@@ -116,16 +116,14 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     return summary
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    try:
-        summary = run_study(args, argv)
-    except (ParameterError, ManeuverError, SimulationError, ValueError) as exc:
-        print(f"studies.cross_check: error: {exc}", file=sys.stderr)
-        return 2
+def report(summary: dict, args: argparse.Namespace) -> None:
+    """What the study prints when it has written its results."""
     print(f"at {summary['reference_dt'] * 1e3:g} ms: CoM max diff {summary['com_max_diff_m'] * 1e3:.3f} mm, "
           f"Cardan max diff {summary['cardan_max_diff_deg']:.4f} deg; wrote {args.out}/")
-    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_main("studies.cross_check", argv, parse_args, run_study, report)
 
 
 if __name__ == "__main__":

@@ -23,18 +23,18 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from observer.covariances import ObserverCovariances
 from observer.simulate import simulate_model, simulate_observer
+from studies.cli import run_main
 from studies.provenance import REPO_ROOT, atomic_output, provenance, write_json
-from vehicle.maneuver import ManeuverError, load_maneuver
-from vehicle.parameters import ParameterError, load_parameters
+from vehicle.maneuver import load_maneuver
+from vehicle.parameters import load_parameters
 from vehicle.prototype import Prototype
-from vehicle.run import SimulationError, VehicleRun
+from vehicle.run import VehicleRun
 from vehicle.run_plots import BODY_QUANTITIES, body_quantities, plot_body_overlay, plot_inputs
 
 DEFAULT_OUT = Path("results/passat_observer")
@@ -156,19 +156,17 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     return summary
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    try:
-        summary = run_study(args, argv)
-    except (ParameterError, ManeuverError, SimulationError, ValueError) as exc:
-        print(f"studies.passat_observer: error: {exc}", file=sys.stderr)
-        return 2
+def report(summary: dict, args: argparse.Namespace) -> None:
+    """What the study prints when it has written its results."""
     e = summary["errors"]
     for key in ("com_z", "pitch"):
         print(f"{key}: max error model {e['model'][key]['max']:.4g}, observer {e['observer'][key]['max']:.4g}")
     print(json.dumps(summary["runs"], indent=1))
     print(f"wrote {args.out}/")
-    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_main("studies.passat_observer", argv, parse_args, run_study, report)
 
 
 if __name__ == "__main__":

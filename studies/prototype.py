@@ -18,17 +18,16 @@ previous results untouched.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from studies.cli import run_main
 from studies.provenance import atomic_output, provenance, write_json
 from vehicle.iso_course import body_corners, cone_violation, iso3888_lanes
-from vehicle.maneuver import ManeuverError, load_maneuver
-from vehicle.parameters import ParameterError, load_parameters
+from vehicle.maneuver import load_maneuver
+from vehicle.parameters import load_parameters
 from vehicle.prototype import Prototype
-from vehicle.run import SimulationError
 from vehicle.run_plots import plot_channels, plot_inputs, plot_path, plot_speed_lateral
 
 DEFAULT_OUT = Path("results/prototype")
@@ -102,19 +101,17 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     return summary
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    try:
-        summary = run_study(args, argv)
-    except (ParameterError, ManeuverError, SimulationError, ValueError) as exc:
-        print(f"studies.prototype: error: {exc}", file=sys.stderr)
-        return 2
+def report(summary: dict, args: argparse.Namespace) -> None:
+    """What the study prints when it has written its results."""
     keys = ("cpu_time_s", "steps", "newton_iterations", "dof", "final_speed_kmh",
             "peak_lateral_acceleration", "max_cone_violation_m")
     for k in keys:
         print(f"{k:>28}: {summary[k]}")
     print(f"wrote {args.out}/")
-    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_main("studies.prototype", argv, parse_args, run_study, report)
 
 
 if __name__ == "__main__":
