@@ -18,8 +18,9 @@ with the tangent of Eq. (20) for C1 = I, C2 = 0::
     dg/dz = Mbar + dt/2 Mbar (K1 + dt/2 K2) + dt^2/4 R^T [K R + C R (2/dt + K1)]
 
 The gain ``K = P C^T Xi^{-1}`` comes from the Riccati equation (:mod:`observer.riccati`)
-with A of Eq. (10): ``A21 = -Mbar^{-1} R^T K R``, ``A22 = -Mbar^{-1} R^T C R`` (the
-paper's ``R_q`` and ``dR/dt`` terms omitted), K R and C R by forward differences along R.
+with the state matrix A, Eq. (9), by forward differences of f through the kinematics
+(default), or as the paper's approximation Eq. (10) (``jacobian="eq10"``), refreshed every
+``refresh_every`` steps; the tangent of Eq. (20) is built from the same blocks.
 
 :class:`TwoSizeObserver` is the formulation of the paper's earlier works: the trapezoidal
 rule on both sets of Eq. (13), a Newton-Raphson of size 2 n_i. It gives the same
@@ -80,6 +81,8 @@ class EKFObserver:
     tol: float = 1e-9
     max_iter: int = 15
     fd_step: float = 1e-7
+    jacobian: str = "finite-difference"
+    refresh_every: int = 10
     counters: dict[str, int] = field(default_factory=lambda: {
         "steps": 0, "newton_iterations": 0, "residual_evaluations": 0, "tangent_evaluations": 0,
         "predict_only_steps": 0})
@@ -88,6 +91,10 @@ class EKFObserver:
         ni = self.kinematics.n_independent
         if not (np.isfinite(self.dt) and self.dt > 0.0):
             raise ValueError(f"time step dt = {self.dt!r} must be positive")
+        if self.jacobian not in ("finite-difference", "eq10"):
+            raise ValueError(f"jacobian = {self.jacobian!r}: use 'finite-difference' or 'eq10'")
+        if self.refresh_every < 1:
+            raise ValueError(f"refresh_every = {self.refresh_every!r} must be at least 1")
         self.theta = check_covariance("Theta", self.theta, 2 * ni)
         self.xi = check_covariance("Xi", self.xi, ni)
         self.p = check_covariance("P0", self.p0, 2 * ni)
@@ -103,15 +110,40 @@ class EKFObserver:
 
     # ------------------------------------------------------------------ model pieces
     def _linearization(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``Mbar``, ``R^T K R``, ``R^T C R`` and A (Eq. 10) at a state."""
+        """``Mbar``, ``-dQbar/dz``, ``-dQbar/dw`` (as ``R^T K R``, ``R^T C R``) and A.
+
+        ``jacobian="eq10"``: the paper's Eq. (10) with K R and C R from the applied forces
+        alone. It misses the geometric stiffness ``(dR/dz)^T (Q - M c)`` of forces carried
+        by the constraints (a pendulum's gravity has K = 0), so it is not the Jacobian of f
+        even at rest. ``"finite-difference"`` (default): A = df/dx by forward differences
+        of ``f = (w, Mbar^{-1} Qbar)`` through the kinematics, one evaluation per state.
+        """
         self.counters["tangent_evaluations"] += 1
-        mbar, rkr, rcr = self.kinematics.projected_stiffness_damping(state, self.fd_step)
+        if self.jacobian == "eq10":
+            mbar, rkr, rcr = self.kinematics.projected_stiffness_damping(state, self.fd_step)
+        else:
+            mbar, rkr, rcr = self._jacobian_of_f(state)
         ni = rkr.shape[0]
         a = np.zeros((2 * ni, 2 * ni))
         a[:ni, ni:] = np.eye(ni)
         a[ni:, :ni] = -la.solve(mbar, rkr, assume_a="pos")
         a[ni:, ni:] = -la.solve(mbar, rcr, assume_a="pos")
         return mbar, rkr, rcr, a
+
+    def _jacobian_of_f(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k = self.kinematics
+        z, w, t = state.q[k.iz], state.qd[k.iz], state.t
+        mbar, _ = k.projected(state)
+        dw0 = k.accelerations(state)
+        eps = 1e-5   # f goes through the position problem (tolerance 1e-11): a larger step than for Q
+        ni = k.n_independent
+        dz, dwv = np.empty((ni, ni)), np.empty((ni, ni))
+        for j in range(ni):
+            e = np.zeros(ni)
+            e[j] = eps
+            dz[:, j] = (k.accelerations(k.kinematics(state.q, z + e, w, t)) - dw0) / eps
+            dwv[:, j] = (k.accelerations(k.kinematics(state.q, z, w + e, t)) - dw0) / eps
+        return mbar, -mbar @ dz, -mbar @ dwv
 
     def _check_measurement(self, t: float, y: np.ndarray | None) -> np.ndarray | None:
         if not np.isfinite(t) or abs(t - (self.t + self.dt)) > 1e-9 * max(1.0, abs(t)):
@@ -203,7 +235,8 @@ class EKFObserver:
         state, delta, w, dw = self._trial(z, t, y, k1)
         self.t, self.z, self.w, self.dw, self.state = t, z, w, dw, state
         self.zd = w - k1 @ delta
-        self._blocks = self._linearization(state)
+        if (self.counters["steps"] + 1) % self.refresh_every == 0:
+            self._blocks = self._linearization(state)
         return total
 
 
@@ -253,5 +286,6 @@ class TwoSizeObserver(EKFObserver):
         dw, state = accel(z, w)
         self.t, self.z, self.w, self.dw, self.state = t, z, w, dw, state
         self.zd = w - k1 @ (z - y)
-        self._blocks = self._linearization(state)
+        if (self.counters["steps"] + 1) % self.refresh_every == 0:
+            self._blocks = self._linearization(state)
         return iterations

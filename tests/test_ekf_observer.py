@@ -7,6 +7,7 @@ from observer.ekf import EKFObserver, MeasurementError, TwoSizeObserver
 from observer.integrator import TrapezoidalIntegrator
 from observer.mechanisms import four_bar
 from observer.riccati import CovarianceError
+from observer.statics import static_equilibrium
 
 DT = 1e-3
 THETA0 = np.pi / 2 + 0.4
@@ -87,3 +88,44 @@ def test_bad_measurements_are_refused(t_offset, y, message):
 def test_covariances_are_checked():
     with pytest.raises(CovarianceError, match="Xi is not positive definite"):
         _observer(xi=-1.0)
+
+
+def _f(kinematics, z, w, t=0.0):
+    """The state equation f(x) = (w, Mbar^{-1} Qbar) of Eq. (8)."""
+    state = kinematics.kinematics(kinematics.system.coordinates.initial_vector(), z, w, t)
+    return np.concatenate([w, kinematics.accelerations(state)])
+
+
+def _fd_jacobian(kinematics, z, w, h=1e-6):
+    n = len(z)
+    jac = np.empty((2 * n, 2 * n))
+    for j in range(2 * n):
+        dx = np.zeros(2 * n)
+        dx[j] = h
+        plus = _f(kinematics, z + dx[:n], w + dx[n:])
+        minus = _f(kinematics, z - dx[:n], w - dx[n:])
+        jac[:, j] = (plus - minus) / (2 * h)
+    return jac
+
+
+def test_state_matrix_against_finite_differences():
+    """The observer's A is the Jacobian of f; the paper's Eq. (10) misses the geometric
+    stiffness of the forces the constraints carry, even at rest (its damping block and
+    the kinematic rows agree there)."""
+    obs = _observer()
+    k = obs.kinematics
+    state, _ = static_equilibrium(k, np.array([THETA0]), (0,))
+    z_eq = state.q[k.iz]
+    assert abs(k.accelerations(state)[0]) < 1e-8
+    fd = _fd_jacobian(k, z_eq, np.zeros(1))
+    np.testing.assert_allclose(obs._linearization(state)[3], fd, rtol=1e-4, atol=1e-6)
+    obs_eq10 = _observer()
+    obs_eq10.jacobian = "eq10"
+    a10 = obs_eq10._linearization(state)[3]
+    np.testing.assert_allclose(a10[:, 1], fd[:, 1], rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(a10[0], fd[0])
+    assert abs(a10[1, 0] - fd[1, 0]) > 0.1 * abs(fd[1, 0])
+    # in motion too
+    z, w = np.array([THETA0]), np.array([2.0])
+    state = k.kinematics(k.system.coordinates.initial_vector(), z, w, 0.0)
+    np.testing.assert_allclose(obs._linearization(state)[3], _fd_jacobian(k, z, w), rtol=1e-3, atol=1e-4)
