@@ -1,0 +1,124 @@
+"""The measurement-covariance trade-off: ``python -m studies.covariance_sweep``.
+
+The paper (Section 7): the extra 100 kg leaves a gap in the observer's vertical position
+and pitch; a larger measurement-noise covariance Xi trusts the model more. This study runs
+the observer (model +100 kg) for Xi scaled by ``--scales`` over the first ``--t-end``
+seconds of the maneuver, twice per scale: with the prototype's noise-free sensors (the
+gap: RMS error over the second half of the run) and with Gaussian sensor noise of the
+default standard deviations (seeded ``numpy.random.Generator``; the noise that reaches
+the estimate). Writes ``--out`` (default ``results/covariance_sweep/``): ``sweep.png``,
+``table.md``, ``summary.json`` with the command, revision, parameters and date.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from observer.covariances import ObserverCovariances  # noqa: E402
+from observer.simulate import simulate_observer  # noqa: E402
+from studies.cli import run_main  # noqa: E402
+from studies.passat_observer import DEFAULT_CACHE, prototype_run  # noqa: E402
+from studies.provenance import atomic_output, provenance, write_json  # noqa: E402
+from vehicle.maneuver import load_maneuver  # noqa: E402
+from vehicle.parameters import MODEL_EXTRA_MASS_KG, load_parameters  # noqa: E402
+from vehicle.run import VehicleRun  # noqa: E402
+from vehicle.run_plots import body_quantities  # noqa: E402
+
+DEFAULT_OUT = Path("results/covariance_sweep")
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="python -m studies.covariance_sweep", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--params", type=Path, default=None)
+    ap.add_argument("--maneuver", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--t-end", type=float, default=6.0)
+    ap.add_argument("--dt", type=float, default=1e-3)
+    ap.add_argument("--scales", type=float, nargs="+", default=[1e-2, 1.0, 1e2, 1e4, 1e6])
+    ap.add_argument("--seed", type=int, default=20261213)
+    ap.add_argument("--cache-dir", type=Path, default=DEFAULT_CACHE)
+    return ap.parse_args(argv)
+
+
+def _noisy(run: VehicleRun, std: np.ndarray, rng: np.random.Generator) -> VehicleRun:
+    noise = rng.normal(size=run.channels.shape) * std
+    noise[0] = 0.0
+    return dataclasses.replace(run, channels=run.channels + noise)
+
+
+def _second_half_rms(reference: VehicleRun, run: VehicleRun, key: str) -> float:
+    ref, oth = body_quantities(reference)[key], body_quantities(run)[key]
+    half = len(ref) // 2
+    return float(np.sqrt(np.mean((oth[half:] - ref[half:]) ** 2)))
+
+
+def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
+    prov = provenance("studies.covariance_sweep", argv)
+    if any(not (np.isfinite(s) and s > 0) for s in args.scales):
+        raise ValueError(f"--scales must be positive, got {args.scales}")
+    params = load_parameters(args.params)
+    model_params = params.with_extra_chassis_mass(MODEL_EXTRA_MASS_KG)
+    maneuver = load_maneuver(args.maneuver)
+    proto, cached = prototype_run(params, maneuver, args.dt, args.t_end, args.cache_dir)
+    rng = np.random.default_rng(args.seed)
+    std = np.asarray(ObserverCovariances().sensor_std)
+    noisy = _noisy(proto, std, rng)
+    rows = []
+    for scale in args.scales:
+        cov = ObserverCovariances(dt=args.dt, xi_scale=scale)
+        clean, _ = simulate_observer(model_params, maneuver, proto, cov)
+        with_noise, _ = simulate_observer(model_params, maneuver, noisy, cov)
+        row = {"xi_scale": scale}
+        for key in ("com_z", "pitch"):
+            row[f"gap_{key}"] = _second_half_rms(proto, clean, key)
+            row[f"noisy_{key}"] = _second_half_rms(proto, with_noise, key)
+        row["cpu_time_s"] = clean.cpu_time_s
+        rows.append(row)
+        print(f"Xi x {scale:g}: gap com_z {row['gap_com_z'] * 1e3:.3f} mm, pitch {row['gap_pitch']:.4f} deg; "
+              f"with noise {row['noisy_com_z'] * 1e3:.3f} mm, {row['noisy_pitch']:.4f} deg", flush=True)
+    summary = {"provenance": prov, "parameters": {"file": params.source}, "maneuver": {"file": maneuver.source},
+               "t_end_s": float(proto.time[-1]), "prototype_cached": cached, "seed": args.seed,
+               "sensor_std": std.tolist(), "rows": rows}
+    scales = np.array(args.scales)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, key, unit, factor in ((axes[0], "com_z", "mm", 1e3), (axes[1], "pitch", "deg", 1.0)):
+        ax.loglog(scales, [factor * r[f"gap_{key}"] for r in rows], "o-", label="noise-free sensors: the gap")
+        ax.loglog(scales, [factor * r[f"noisy_{key}"] for r in rows], "s--", label="noisy sensors")
+        ax.set_xlabel("Xi / default Xi")
+        ax.set_ylabel(f"RMS error of {key}, second half ({unit})")
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"observer (model +100 kg) against the prototype, first {proto.time[-1]:g} s")
+    fig.tight_layout()
+    table = ["| Xi scale | gap com_z (mm) | gap pitch (deg) | noisy com_z (mm) | noisy pitch (deg) |",
+             "|---|---|---|---|---|"]
+    table += [f"| {r['xi_scale']:g} | {r['gap_com_z'] * 1e3:.4f} | {r['gap_pitch']:.5f} | "
+              f"{r['noisy_com_z'] * 1e3:.4f} | {r['noisy_pitch']:.5f} |" for r in rows]
+    with atomic_output(args.out) as tmp:
+        fig.savefig(tmp / "sweep.png", dpi=120)
+        (tmp / "table.md").write_text(f"<!-- {prov['command']} @ {prov['git_revision']} -->\n" + "\n".join(table) + "\n")
+        write_json(tmp / "summary.json", summary)
+    plt.close(fig)
+    return summary
+
+
+def report(summary: dict, args: argparse.Namespace) -> None:
+    """What the study prints when it has written its results."""
+    print(f"wrote {args.out}/")
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_main("studies.covariance_sweep", argv, parse_args, run_study, report)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
