@@ -6,7 +6,8 @@ the observer (model +100 kg) for Xi scaled by ``--scales`` over the first ``--t-
 seconds of the maneuver, twice per scale: with the prototype's noise-free sensors (the
 gap: RMS error over the second half of the run) and with Gaussian sensor noise of the
 default standard deviations (seeded ``numpy.random.Generator``; the noise that reaches
-the estimate). Writes ``--out`` (default ``results/covariance_sweep/``): ``sweep.png``,
+the estimate). A scale at which the observer fails (too small a Xi makes the corrected
+equations too stiff for the step) is recorded as such, with the time it failed. Writes ``--out`` (default ``results/covariance_sweep/``): ``sweep.png``,
 ``table.md``, ``summary.json`` with the command, revision, parameters and date.
 """
 
@@ -29,7 +30,7 @@ from studies.passat_observer import DEFAULT_CACHE, prototype_run  # noqa: E402
 from studies.provenance import atomic_output, provenance, write_json  # noqa: E402
 from vehicle.maneuver import load_maneuver  # noqa: E402
 from vehicle.parameters import MODEL_EXTRA_MASS_KG, load_parameters  # noqa: E402
-from vehicle.run import VehicleRun  # noqa: E402
+from vehicle.run import SimulationError, VehicleRun  # noqa: E402
 from vehicle.run_plots import body_quantities  # noqa: E402
 
 DEFAULT_OUT = Path("results/covariance_sweep")
@@ -75,34 +76,47 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     rows = []
     for scale in args.scales:
         cov = ObserverCovariances(dt=args.dt, xi_scale=scale)
-        clean, _ = simulate_observer(model_params, maneuver, proto, cov)
-        with_noise, _ = simulate_observer(model_params, maneuver, noisy, cov)
-        row = {"xi_scale": scale}
-        for key in ("com_z", "pitch"):
-            row[f"gap_{key}"] = _second_half_rms(proto, clean, key)
-            row[f"noisy_{key}"] = _second_half_rms(proto, with_noise, key)
-        row["cpu_time_s"] = clean.cpu_time_s
+        row: dict = {"xi_scale": scale, "failure": None}
+        for label, measurements in (("gap", proto), ("noisy", noisy)):
+            try:
+                estimate, _ = simulate_observer(model_params, maneuver, measurements, cov)
+            except SimulationError as exc:   # a result of the sweep: too small a Xi is too stiff
+                row["failure"] = f"{label}: {exc}"
+                for key in ("com_z", "pitch"):
+                    row[f"{label}_{key}"] = None
+                continue
+            for key in ("com_z", "pitch"):
+                row[f"{label}_{key}"] = _second_half_rms(proto, estimate, key)
         rows.append(row)
-        print(f"Xi x {scale:g}: gap com_z {row['gap_com_z'] * 1e3:.3f} mm, pitch {row['gap_pitch']:.4f} deg; "
-              f"with noise {row['noisy_com_z'] * 1e3:.3f} mm, {row['noisy_pitch']:.4f} deg", flush=True)
+        print(f"Xi x {scale:g}: {row}", flush=True)
     summary = {"provenance": prov, "parameters": {"file": params.source}, "maneuver": {"file": maneuver.source},
                "t_end_s": float(proto.time[-1]), "prototype_cached": cached, "seed": args.seed,
                "sensor_std": std.tolist(), "rows": rows}
     scales = np.array(args.scales)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    def series(key: str, factor: float) -> np.ndarray:
+        return np.array([np.nan if r[key] is None else factor * r[key] for r in rows])
+
     for ax, key, unit, factor in ((axes[0], "com_z", "mm", 1e3), (axes[1], "pitch", "deg", 1.0)):
-        ax.loglog(scales, [factor * r[f"gap_{key}"] for r in rows], "o-", label="noise-free sensors: the gap")
-        ax.loglog(scales, [factor * r[f"noisy_{key}"] for r in rows], "s--", label="noisy sensors")
+        ax.loglog(scales, series(f"gap_{key}", factor), "o-", label="noise-free sensors: the gap")
+        ax.loglog(scales, series(f"noisy_{key}", factor), "s--", label="noisy sensors")
+        for r in rows:
+            if r["failure"]:
+                ax.axvline(r["xi_scale"], color="tab:red", ls=":", lw=1)
         ax.set_xlabel("Xi / default Xi")
         ax.set_ylabel(f"RMS error of {key}, second half ({unit})")
         ax.grid(alpha=0.3, which="both")
-    axes[0].legend(fontsize=8)
+    axes[0].legend(fontsize=8, title="red: observer failed")
     fig.suptitle(f"observer (model +100 kg) against the prototype, first {proto.time[-1]:g} s")
     fig.tight_layout()
+    def cell(value, factor: float, digits: int) -> str:
+        return "failed" if value is None else f"{factor * value:.{digits}f}"
+
     table = ["| Xi scale | gap com_z (mm) | gap pitch (deg) | noisy com_z (mm) | noisy pitch (deg) |",
              "|---|---|---|---|---|"]
-    table += [f"| {r['xi_scale']:g} | {r['gap_com_z'] * 1e3:.4f} | {r['gap_pitch']:.5f} | "
-              f"{r['noisy_com_z'] * 1e3:.4f} | {r['noisy_pitch']:.5f} |" for r in rows]
+    table += [f"| {r['xi_scale']:g} | {cell(r['gap_com_z'], 1e3, 4)} | {cell(r['gap_pitch'], 1, 5)} | "
+              f"{cell(r['noisy_com_z'], 1e3, 4)} | {cell(r['noisy_pitch'], 1, 5)} |" for r in rows]
+    table += [""] + [f"Xi x {r['xi_scale']:g}: {r['failure']}" for r in rows if r["failure"]]
     with atomic_output(args.out) as tmp:
         fig.savefig(tmp / "sweep.png", dpi=120)
         (tmp / "table.md").write_text(f"<!-- {prov['command']} @ {prov['git_revision']} -->\n" + "\n".join(table) + "\n")
