@@ -79,19 +79,9 @@ def plot_speed_lateral(run: VehicleRun, path: Path) -> None:
     _finish_time_panels(fig, (a0, a1), path)
 
 
-def plot_channels(run: VehicleRun, path: Path) -> None:
-    """The 14 measured channels, one panel each."""
-    fig, axes = plt.subplots(5, 3, figsize=(11, 11), sharex=True)
-    for k, (ax, name) in enumerate(zip(axes.flat, run.channel_names)):
-        ax.plot(run.time, run.channels[:, k], lw=0.9)
-        ax.set_title(f"{name} ({CHANNEL_UNITS[name]})", fontsize=9)
-        ax.grid(alpha=0.3)
-    axes.flat[-1].axis("off")
-    for ax in axes[-1]:
-        ax.set_xlabel("time (s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+def plot_channels(run: VehicleRun, path: Path, label: str = "prototype") -> None:
+    """The 14 measured channels of one run, one panel each."""
+    plot_channel_overlay({label: run}, path)
 
 
 _STYLES = ("-", "--", ":", "-.")
