@@ -270,16 +270,21 @@ class TwoSizeObserver(EKFObserver):
             ])
 
         x0 = np.concatenate([self.z + dt * self.zd + 0.5 * dt**2 * self.dw, self.w + dt * self.dw])
-        r0 = residual(x0)
-        jac = np.empty((2 * ni, 2 * ni))
-        for j in range(2 * ni):
-            dx = np.zeros(2 * ni)
-            dx[j] = self.fd_step
-            jac[:, j] = (residual(x0 + dx) - r0) / self.fd_step
-        factor = la.lu_factor(jac, check_finite=False)
-        converged, iterations, x = newton(residual, lambda r: la.lu_solve(factor, r, check_finite=False),
-                                          x0, self.tol, self.max_iter)
-        self.counters["newton_iterations"] += iterations
+        x, total = x0, 0
+        for _attempt in range(2):   # the second with the Jacobian at the last iterate
+            r0 = residual(x)
+            jac = np.empty((2 * ni, 2 * ni))
+            for j in range(2 * ni):
+                dx = np.zeros(2 * ni)
+                dx[j] = self.fd_step
+                jac[:, j] = (residual(x + dx) - r0) / self.fd_step
+            factor = la.lu_factor(jac, check_finite=False)
+            converged, iterations, x = newton(residual, lambda r, f=factor: la.lu_solve(f, r, check_finite=False),
+                                              x, self.tol, self.max_iter, contraction_limit=0.8)
+            total += iterations
+            if converged:
+                break
+        self.counters["newton_iterations"] += total
         if not converged:
             raise NewtonError(f"2n_i observer Newton-Raphson did not converge at t = {t:.6f} s")
         z, w = x[:ni], x[ni:]
@@ -288,4 +293,4 @@ class TwoSizeObserver(EKFObserver):
         self.zd = w - k1 @ (z - y)
         if (self.counters["steps"] + 1) % self.refresh_every == 0:
             self._blocks = self._linearization(state)
-        return iterations
+        return total

@@ -136,6 +136,7 @@ def simulate_observer(
     measurements: VehicleRun,
     covariances=None,
     z0: np.ndarray | None = None,
+    formulation: str = "n_i",
 ) -> tuple[VehicleRun, dict]:
     """The paper's "observer": the model corrected by the EKF with the 14 measured channels.
 
@@ -143,10 +144,15 @@ def simulate_observer(
     fed one by one through :meth:`observer.ekf.EKFObserver.update`. The observer starts
     from the model's own static equilibrium (or ``z0``) at rest.
 
-    Returns the estimated run and the observer's counters.
+    ``formulation``: ``"n_i"`` (Eq. 19, :class:`~observer.ekf.EKFObserver`) or ``"2n_i"``
+    (:class:`~observer.ekf.TwoSizeObserver`). Returns the estimated run and the counters.
     """
     from observer.covariances import ObserverCovariances
-    from observer.ekf import EKFObserver
+    from observer.ekf import EKFObserver, TwoSizeObserver
+
+    observers = {"n_i": EKFObserver, "2n_i": TwoSizeObserver}
+    if formulation not in observers:
+        raise ValueError(f"formulation = {formulation!r}: use 'n_i' or '2n_i'")
 
     cov = covariances or ObserverCovariances(dt=measurements.dt)
     car = build_car(params, maneuver)
@@ -154,8 +160,8 @@ def simulate_observer(
     steps = len(measurements.time) - 1
     with threadpool_limits(limits=1, user_api="blas"):
         cpu0, wall0 = time.process_time(), time.perf_counter()
-        obs = EKFObserver(car.kinematics, z_start, np.zeros(14), measurements.dt, cov.theta, cov.xi, cov.p0,
-                          t0=float(measurements.time[0]))
+        obs = observers[formulation](car.kinematics, z_start, np.zeros(14), measurements.dt, cov.theta, cov.xi,
+                                     cov.p0, t0=float(measurements.time[0]))
         rec = _Recorder(car, steps)
         rec.record(obs.state, obs.z, obs.dw)
         try:

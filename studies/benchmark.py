@@ -1,14 +1,15 @@
 """Benchmark: ``python -m studies.benchmark``.
 
-CPU time and Newton iterations of the in-house model against the Exudyn prototype on the
-same maneuver, measured side by side: the runs alternate (prototype, model, prototype,
-model, ...) in one process, ``--repeats`` times, and the study reports medians and the
-median of the per-pair ratios, so that a noisy, shared machine affects both alike. A
-profile of the model (cProfile, ``--profile-t-end`` seconds of maneuver) shows where its
-time goes.
+CPU time and Newton iterations of the in-house model and of the observer (model +100 kg
+with the EKF) against the Exudyn prototype on the same maneuver, measured side by side:
+the runs alternate (prototype, model, observer, ...) in one process, ``--repeats`` times,
+and the study reports medians and the medians of the per-repeat ratios, so that a noisy,
+shared machine affects all alike. The n_i and 2 n_i observer formulations are compared
+the same way over ``--formulation-t-end`` seconds. Profiles of the model and of the
+observer (cProfile, ``--profile-t-end`` seconds) show where their time goes.
 
 Writes ``--out`` (default ``results/benchmark/``): ``summary.json``, ``table.md`` and
-``profile_model.txt``, with the command, revision and date.
+``profile_model.txt``, ``profile_observer.txt``, with the command, revision and date.
 """
 
 from __future__ import annotations
@@ -20,11 +21,13 @@ import pstats
 import statistics
 from pathlib import Path
 
-from observer.simulate import simulate_model
+import numpy as np
+
+from observer.simulate import simulate_model, simulate_observer
 from studies.cli import run_main
 from studies.provenance import atomic_output, provenance, write_json
 from vehicle.maneuver import load_maneuver
-from vehicle.parameters import load_parameters
+from vehicle.parameters import MODEL_EXTRA_MASS_KG, load_parameters
 from vehicle.prototype import Prototype
 
 DEFAULT_OUT = Path("results/benchmark")
@@ -40,16 +43,20 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--dt", type=float, default=1e-3)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--profile-t-end", type=float, default=2.0)
+    ap.add_argument("--formulation-t-end", type=float, default=1.0,
+                    help="horizon of the n_i against 2 n_i observer comparison, s")
     return ap.parse_args(argv)
 
 
-def _profile(params, maneuver, dt: float, t_end: float) -> str:
+def _profile(run) -> str:
+    """Where the time of ``run()`` goes: cumulative and own time, top 25 each."""
     profiler = cProfile.Profile()
     profiler.enable()
-    simulate_model(params, maneuver, dt, t_end)
+    run()
     profiler.disable()
     out = io.StringIO()
     stats = pstats.Stats(profiler, stream=out)
+    stats.sort_stats("cumulative").print_stats(25)
     stats.sort_stats("tottime").print_stats(25)
     return out.getvalue()
 
@@ -60,18 +67,35 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         raise ValueError(f"--repeats = {args.repeats} must be at least 1")
     params = load_parameters(args.params)
     maneuver = load_maneuver(args.maneuver)
-    rows = []
+    model_params = params.with_extra_chassis_mass(MODEL_EXTRA_MASS_KG)
+    rows, formulations = [], []
     for k in range(args.repeats):
         proto = Prototype(params, maneuver, args.dt).simulate(args.t_end)
         model = simulate_model(params, maneuver, args.dt, args.t_end, z0=proto.channels[0])
+        observer, _ = simulate_observer(model_params, maneuver, proto)
         rows.append({
             "prototype_cpu_time_s": proto.cpu_time_s, "model_cpu_time_s": model.cpu_time_s,
+            "observer_cpu_time_s": observer.cpu_time_s,
             "prototype_newton_iterations": proto.newton_iterations, "model_newton_iterations": model.newton_iterations,
-            "ratio_model_to_prototype": model.cpu_time_s / proto.cpu_time_s, "steps": model.steps,
+            "observer_newton_iterations": observer.newton_iterations,
+            "ratio_model_to_prototype": model.cpu_time_s / proto.cpu_time_s,
+            "ratio_observer_to_model": observer.cpu_time_s / model.cpu_time_s, "steps": model.steps,
             "simulated_time_s": float(model.time[-1]),
         })
-        print(f"run {k + 1}: prototype {proto.cpu_time_s:.2f} s, model {model.cpu_time_s:.2f} s", flush=True)
+        short = proto.until(args.formulation_t_end)
+        n_i, _ = simulate_observer(model_params, maneuver, short, formulation="n_i")
+        two, _ = simulate_observer(model_params, maneuver, short, formulation="2n_i")
+        formulations.append({
+            "n_i_cpu_time_s": n_i.cpu_time_s, "two_n_i_cpu_time_s": two.cpu_time_s,
+            "n_i_newton_iterations": n_i.newton_iterations, "two_n_i_newton_iterations": two.newton_iterations,
+            "ratio_two_n_i_to_n_i": two.cpu_time_s / n_i.cpu_time_s,
+            "max_estimate_difference": float(np.abs(two.channels - n_i.channels).max()),
+        })
+        print(f"run {k + 1}: prototype {proto.cpu_time_s:.2f} s, model {model.cpu_time_s:.2f} s, "
+              f"observer {observer.cpu_time_s:.2f} s; 2n_i/n_i {formulations[-1]['ratio_two_n_i_to_n_i']:.2f}",
+              flush=True)
     med = {key: statistics.median(r[key] for r in rows) for key in rows[0]}
+    fmed = {key: statistics.median(r[key] for r in formulations) for key in formulations[0]}
     steps, sim_t = rows[0]["steps"], rows[0]["simulated_time_s"]
     summary = {
         "provenance": prov,
@@ -79,6 +103,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         "dt": args.dt, "repeats": args.repeats, "steps": steps, "simulated_time_s": sim_t,
         "runs": rows,
         "median": med,
+        "formulations": {"t_end_s": args.formulation_t_end, "runs": formulations, "median": fmed},
         "real_time_factor": {"prototype": med["prototype_cpu_time_s"] / sim_t, "model": med["model_cpu_time_s"] / sim_t},
         "newton_iterations_per_step": {
             "prototype": med["prototype_newton_iterations"] / steps, "model": med["model_newton_iterations"] / steps,
@@ -92,17 +117,29 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         f"{med['prototype_newton_iterations'] / steps:.2f} | {med['prototype_cpu_time_s'] / sim_t:.2f} |",
         f"| model (in-house) | {med['model_cpu_time_s']:.2f} | {med['model_newton_iterations']:.0f} | "
         f"{med['model_newton_iterations'] / steps:.2f} | {med['model_cpu_time_s'] / sim_t:.2f} |",
+        f"| observer (in-house, EKF) | {med['observer_cpu_time_s']:.2f} | {med['observer_newton_iterations']:.0f} | "
+        f"{med['observer_newton_iterations'] / steps:.2f} | {med['observer_cpu_time_s'] / sim_t:.2f} |",
         "| paper's model | 48.06 | 22935 | 1.00 | 2.10 |",
+        "| paper's observer | 228.37 | 113817 | 4.97 | 9.97 |",
         "",
-        f"Median model/prototype CPU ratio, pairs run side by side: {med['ratio_model_to_prototype']:.2f}.",
+        f"Medians of the ratios of runs made side by side: model/prototype {med['ratio_model_to_prototype']:.2f}, "
+        f"observer/model {med['ratio_observer_to_model']:.2f} (paper: 4.75).",
+        "",
+        f"Observer formulations over the first {args.formulation_t_end:g} s: 2 n_i / n_i CPU time "
+        f"{fmed['ratio_two_n_i_to_n_i']:.2f} (median), Newton iterations {fmed['two_n_i_newton_iterations']:.0f} "
+        f"against {fmed['n_i_newton_iterations']:.0f}, largest estimate difference "
+        f"{fmed['max_estimate_difference']:.1e}.",
         "",
     ])
-    profile = _profile(params, maneuver, args.dt, args.profile_t_end)
+    profile_model = _profile(lambda: simulate_model(params, maneuver, args.dt, args.profile_t_end))
+    short = Prototype(params, maneuver, args.dt).simulate(args.profile_t_end)
+    profile_observer = _profile(lambda: simulate_observer(model_params, maneuver, short))
     with atomic_output(args.out) as tmp:
         write_json(tmp / "summary.json", summary)
         (tmp / "table.md").write_text(f"<!-- {summary['provenance']['command']} @ "
                                       f"{summary['provenance']['git_revision']} -->\n" + table)
-        (tmp / "profile_model.txt").write_text(profile)
+        (tmp / "profile_model.txt").write_text(profile_model)
+        (tmp / "profile_observer.txt").write_text(profile_observer)
     print(table)
     return summary
 

@@ -45,6 +45,18 @@ class VehicleRun:
     jacobian_evaluations: int
     channel_names: tuple[str, ...] = CHANNEL_NAMES
 
+    def until(self, t_end: float) -> VehicleRun:
+        """The run's first samples, up to and including ``t_end`` (cost figures kept)."""
+        n = int(np.searchsorted(self.time, t_end + 1e-9 * max(1.0, abs(t_end)), side="right"))
+        if n < 2:
+            raise ValueError(f"t_end = {t_end!r} s keeps fewer than two samples of the run")
+        values = {}
+        for f in self.__dataclass_fields__.values():
+            v = getattr(self, f.name)
+            values[f.name] = v[:n] if isinstance(v, np.ndarray) and v.shape[:1] == self.time.shape else v
+        values["steps"] = n - 1
+        return VehicleRun(**values)
+
     def check_finite(self) -> None:
         """Raise :class:`SimulationError` at the first non-finite sample."""
         for name in ("channels", "com", "cardan", "com_velocity", "tire_force"):
