@@ -123,6 +123,8 @@ class Prototype:
     maneuver: Maneuver
     dt: float = 1e-3
     options: SolverOptions = field(default_factory=SolverOptions)
+    # Euler parameters: with rotation-vector (Lie group) nodes the spinning wheels made
+    # Newton fail at t = 3.04 s of the default maneuver
     node_type: exu.NodeType = exu.NodeType.RotationEulerParameters
     steering: Callable[[float, Prototype], float] | None = None
 
