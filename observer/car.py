@@ -30,6 +30,7 @@ from observer.coordinates import Linear3, block
 from observer.forces import AxleTorque, CoordinateDifferenceSpring, PointSpringDamper, WheelTire
 from observer.matrix_r import MatrixR
 from observer.multibody import MultibodySystem
+from vehicle.corner_kinematics import spring_points
 from vehicle.frames import frame_with_y_axis
 from vehicle.maneuver import Maneuver
 from vehicle.measurements import CORNERS
@@ -218,10 +219,8 @@ def build_car(params: VehicleParameters, maneuver: Maneuver) -> CarModel:
 
 
 def _spring_points(data, left: bool) -> tuple[np.ndarray, np.ndarray]:
-    if hasattr(data, "strut_top_m"):
-        top, lower = data.strut_top_m, data.strut_lower_m
-    else:
-        top, lower = data.spring_top_m, data.spring_lower_m
-    if not left:
-        top, lower = mirror(top), mirror(lower)
-    return np.asarray(top, dtype=float), np.asarray(lower, dtype=float)
+    """(chassis end, knuckle end) of a corner's spring, mirrored for the right side."""
+    top, lower = spring_points(data)
+    if left:
+        return top, lower
+    return np.asarray(mirror(top)), np.asarray(mirror(lower))
