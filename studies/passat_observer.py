@@ -14,7 +14,7 @@ RMS and maximum error of the model and of the observer against the prototype for
 Fig. 4 quantity and each channel), with the command, revision, parameters and date.
 
 The prototype run is cached in ``--cache-dir`` (default ``.cache/passat_observer/``) and reused when the parameter
-file, the maneuver file, the step, the end time and the prototype's code are unchanged;
+file, the maneuver file, the step, the end time and the code of ``vehicle/`` are unchanged;
 the study says when it does. ``--no-cache`` forces a new run.
 """
 
@@ -58,9 +58,11 @@ def errors(reference: VehicleRun, run: VehicleRun) -> dict:
 
 
 def _cache_key(params_file: str, maneuver_file: str, dt: float, t_end: float | None) -> str:
+    """Hash of everything the prototype run depends on: its input files, step, end time
+    and the whole of ``vehicle/`` (loader, maneuver interpolation, tire law, prototype)."""
     h = hashlib.sha256()
-    for path in (params_file, maneuver_file, Path(__file__).parents[1] / "vehicle" / "prototype.py",
-                 Path(__file__).parents[1] / "vehicle" / "tire.py"):
+    code = sorted((Path(__file__).parents[1] / "vehicle").glob("*.py"))
+    for path in (params_file, maneuver_file, *code):
         h.update(Path(path).read_bytes())
     h.update(repr((dt, t_end)).encode())
     return h.hexdigest()
