@@ -30,13 +30,15 @@ estimates; it exists to show that, and what the reduction to n_i saves.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg as la
 
+from observer.dense_solvers import LUFactor
 from observer.integrator import NewtonError, newton
 from observer.matrix_r import KinematicState, MatrixR
-from observer.riccati import CovarianceError, check_covariance, kalman_gain, lyapunov_flow, riccati_step
+from observer.riccati import CovarianceError, LyapunovTransition, check_covariance, kalman_gain, riccati_step
 
 
 class MeasurementError(ValueError):
@@ -52,6 +54,16 @@ class Estimate:
     w: np.ndarray
     p: np.ndarray
     newton_iterations: int
+
+
+class Linearization(NamedTuple):
+    """The model linearized at one state: the blocks of Eqs. (9)/(20) and the P flow of A."""
+
+    mbar: np.ndarray         # R^T M R
+    rkr: np.ndarray          # -dQbar/dz
+    rcr: np.ndarray          # -dQbar/dw
+    a: np.ndarray            # Eq. (9), 2 n_i square
+    transition: LyapunovTransition   # exp(A dt) and Q_d over one step
 
 
 @dataclass
@@ -109,8 +121,8 @@ class EKFObserver:
         self._blocks = self._linearization(self.state)
 
     # ------------------------------------------------------------------ model pieces
-    def _linearization(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``Mbar``, ``-dQbar/dz``, ``-dQbar/dw`` (as ``R^T K R``, ``R^T C R``) and A.
+    def _linearization(self, state: KinematicState) -> Linearization:
+        """``Mbar``, ``-dQbar/dz``, ``-dQbar/dw`` (as ``R^T K R``, ``R^T C R``), A and its P flow.
 
         ``jacobian="eq10"``: the paper's Eq. (10) with K R and C R from the applied forces
         alone. It misses the geometric stiffness ``(dR/dz)^T (Q - M c)`` of forces carried
@@ -128,21 +140,28 @@ class EKFObserver:
         a[:ni, ni:] = np.eye(ni)
         a[ni:, :ni] = -la.solve(mbar, rkr, assume_a="pos")
         a[ni:, ni:] = -la.solve(mbar, rcr, assume_a="pos")
-        return mbar, rkr, rcr, a
+        return Linearization(mbar, rkr, rcr, a, LyapunovTransition.of(a, self.theta, self.dt))
 
     def _jacobian_of_f(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``Mbar``, ``-Mbar df_w/dz`` and ``-Mbar df_w/dw`` by forward differences.
+
+        A z-column moves the configuration along R, ``q + eps R e_j`` (consistent to
+        O(eps^2), no position problem); a w-column keeps q, R and the factorization and
+        redoes only the velocity and acceleration terms.
+        """
         k = self.kinematics
-        z, w, t = state.q[k.iz], state.qd[k.iz], state.t
+        w = state.qd[k.iz]
         mbar, _ = k.projected(state)
         dw0 = k.accelerations(state)
-        eps = 1e-5   # f goes through the position problem (tolerance 1e-11): a larger step than for Q
+        eps = 1e-6
         ni = k.n_independent
         dz, dwv = np.empty((ni, ni)), np.empty((ni, ni))
         for j in range(ni):
+            moved = k.at_configuration(state.q + eps * state.r[:, j], w, state.t)
+            dz[:, j] = (k.accelerations(moved) - dw0) / eps
             e = np.zeros(ni)
             e[j] = eps
-            dz[:, j] = (k.accelerations(k.kinematics(state.q, z + e, w, t)) - dw0) / eps
-            dwv[:, j] = (k.accelerations(k.kinematics(state.q, z, w + e, t)) - dw0) / eps
+            dwv[:, j] = (k.accelerations(k.with_velocity(state, w + e)) - dw0) / eps
         return mbar, -mbar @ dz, -mbar @ dwv
 
     def _check_measurement(self, t: float, y: np.ndarray | None) -> np.ndarray | None:
@@ -173,14 +192,14 @@ class EKFObserver:
         K = 0 and P grows by the Lyapunov flow alone.
         """
         y = self._check_measurement(t, y)
-        _, _, _, a = self._blocks
+        blocks = self._blocks
         if y is None:
-            self.p = lyapunov_flow(self.p, a, self.theta, self.dt)
+            self.p = blocks.transition.apply(self.p)
             gain = np.zeros((2 * self.kinematics.n_independent, self.kinematics.n_independent))
             y = np.zeros(self.kinematics.n_independent)
             self.counters["predict_only_steps"] += 1
         else:
-            self.p = riccati_step(self.p, a, self.c, self.theta, self.xi, self.dt)
+            self.p = riccati_step(self.p, blocks.a, self.c, self.theta, self.xi, self.dt, blocks.transition)
             gain = kalman_gain(self.p, self.c, self.xi)
         try:
             np.linalg.cholesky(self.p)
@@ -218,12 +237,11 @@ class EKFObserver:
         for attempt in range(2):
             if attempt == 1:   # stale linearization: refresh it at the prediction
                 self._blocks = self._linearization(self._trial(z_pred, t, y, k1)[0])
-            mbar0, rkr, rcr, _ = self._blocks
+            mbar0, rkr, rcr = self._blocks[:3]
             # Eq. (20) with C1 = I, C2 = 0
             tangent = (mbar0 + 0.5 * dt * mbar0 @ (k1 + 0.5 * dt * k2)
                        + 0.25 * dt**2 * (rkr + rcr @ (2.0 / dt * np.eye(ni) + k1)))
-            factor = la.lu_factor(tangent, check_finite=False)
-            converged, iterations, z = newton(residual, lambda r, f=factor: la.lu_solve(f, r, check_finite=False),
+            converged, iterations, z = newton(residual, LUFactor(tangent).solve,
                                               z_pred, self.tol, self.max_iter, contraction_limit=0.8)
             total += iterations
             if converged:
@@ -278,8 +296,7 @@ class TwoSizeObserver(EKFObserver):
                 dx = np.zeros(2 * ni)
                 dx[j] = self.fd_step
                 jac[:, j] = (residual(x + dx) - r0) / self.fd_step
-            factor = la.lu_factor(jac, check_finite=False)
-            converged, iterations, x = newton(residual, lambda r, f=factor: la.lu_solve(f, r, check_finite=False),
+            converged, iterations, x = newton(residual, LUFactor(jac).solve,
                                               x, self.tol, self.max_iter, contraction_limit=0.8)
             total += iterations
             if converged:

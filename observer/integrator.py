@@ -27,8 +27,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as la
 
+from observer.dense_solvers import LUFactor
 from observer.matrix_r import KinematicState, MatrixR
 
 
@@ -134,7 +134,7 @@ class TrapezoidalIntegrator:
 
     def _factor_tangent(self, state: KinematicState) -> None:
         self.counters["tangent_factorizations"] += 1
-        self._tangent = la.lu_factor(self._tangent_matrix(state), check_finite=False)
+        self._tangent = LUFactor(self._tangent_matrix(state))
 
     # -------------------------------------------------------------------------------
     def step(self) -> None:
@@ -155,7 +155,7 @@ class TrapezoidalIntegrator:
             return self._residual(z, t_new)
 
         def solve(rhs: np.ndarray) -> np.ndarray:
-            return la.lu_solve(self._tangent, rhs, check_finite=False)
+            return self._tangent.solve(rhs)
 
         for attempt in range(2):
             if self._tangent is None or attempt == 1:

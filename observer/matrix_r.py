@@ -21,8 +21,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as la
 
+from observer.dense_solvers import CholeskyFactor, LUFactor
 from observer.multibody import MultibodySystem
 
 
@@ -40,6 +40,7 @@ class KinematicState:
     c: np.ndarray          # qdd = R zdd + c
     r: np.ndarray          # (n, n_i)
     position_iterations: int
+    factor: tuple | None = field(default=None, repr=False, compare=False)   # of Phi_d at q
 
 
 @dataclass
@@ -82,14 +83,13 @@ class MatrixR:
         self.counters["factorizations"] += 1
         if self.redundant:
             return ("lstsq", phi_d)
-        lu = la.lu_factor(phi_d, check_finite=False)
-        return ("lu", lu)
+        return ("lu", LUFactor(phi_d))
 
     @staticmethod
     def _solve(factor, rhs: np.ndarray) -> np.ndarray:
         kind, data = factor
         if kind == "lu":
-            return la.lu_solve(data, rhs, check_finite=False)
+            return data.solve(rhs)
         return np.linalg.lstsq(data, rhs, rcond=None)[0]
 
     # ---------------------------------------------------------------- problems
@@ -131,9 +131,20 @@ class MatrixR:
     def kinematics(self, q_guess: np.ndarray, z: np.ndarray, zd: np.ndarray, t: float) -> KinematicState:
         """Position, velocity and acceleration problems at (z, zd, t)."""
         q, iterations = self.solve_position(q_guess, z, t)
+        state = self.at_configuration(q, zd, t, iterations)
+        self._last_factor = state.factor
+        return state
+
+    def at_configuration(self, q: np.ndarray, zd: np.ndarray, t: float, position_iterations: int = 0
+                         ) -> KinematicState:
+        """Velocity and acceleration problems, Eqs. (4)-(5), at a configuration q taken as given.
+
+        No position problem is solved: q should satisfy ``Phi(q, t) = 0``. A first-order
+        move along R (``q + eps R e_j``) violates it by O(eps^2) only, which is what the
+        forward-difference Jacobians need.
+        """
         jac = self.system.phi_q(q)
         factor = self._factor(jac[:, self.id])
-        self._last_factor = factor
         n, ni = self.system.n, self.n_independent
         r = np.zeros((n, ni))
         r[self.iz, np.arange(ni)] = 1.0
@@ -142,9 +153,24 @@ class MatrixR:
         r[self.id] = sol[:, :ni]
         qd = r @ zd
         qd[self.id] += sol[:, ni]
-        c = np.zeros(n)
-        c[self.id] = self._solve(factor, -self.system.acceleration_term(q, qd, t))
-        return KinematicState(t, q, qd, c, r, iterations)
+        return self._with_acceleration_term(KinematicState(t, q, qd, np.zeros(n), r, position_iterations, factor))
+
+    def with_velocity(self, state: KinematicState, zd: np.ndarray) -> KinematicState:
+        """The same configuration with other independent velocities: Eq. (4) and c anew.
+
+        Reuses q, R and the factorization of ``state``; ``qd = R zd + S`` with the
+        rheonomic part S kept.
+        """
+        if state.factor is None:
+            raise ValueError("with_velocity needs a state from kinematics() or at_configuration()")
+        qd = state.qd + state.r @ (np.asarray(zd, dtype=float) - state.qd[self.iz])
+        return self._with_acceleration_term(
+            KinematicState(state.t, state.q, qd, np.zeros(self.system.n), state.r, 0, state.factor))
+
+    def _with_acceleration_term(self, state: KinematicState) -> KinematicState:
+        """Fill ``c`` of Eq. (5): ``c[id] = -Phi_d^{-1} (dPhi_q/dt qd + Phi_tt)``."""
+        state.c[self.id] = self._solve(state.factor, -self.system.acceleration_term(state.q, state.qd, state.t))
+        return state
 
     def projected(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (6): ``Mbar = R^T M R`` and ``Qbar = R^T (Q - M c)``."""
@@ -175,9 +201,9 @@ class MatrixR:
         """Eq. (6): ``zdd = Mbar^{-1} Qbar``; a singular Mbar raises."""
         mbar, qbar = self.projected(state)
         try:
-            chol = la.cho_factor(mbar, check_finite=False)
-        except la.LinAlgError as exc:
+            chol = CholeskyFactor(mbar)
+        except np.linalg.LinAlgError as exc:
             raise np.linalg.LinAlgError(
                 f"projected mass matrix R^T M R is singular or not positive definite at t = {state.t:.6f} s"
             ) from exc
-        return la.cho_solve(chol, qbar, check_finite=False)
+        return chol.solve(qbar)

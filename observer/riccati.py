@@ -19,6 +19,8 @@ the Riccati equation are not, at 1 ms), symmetric and positive definite by const
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import scipy.linalg as la
 
@@ -58,23 +60,48 @@ def measurement_flow(p: np.ndarray, c: np.ndarray, xi: np.ndarray, tau: float) -
     return 0.5 * (out + out.T)
 
 
+@dataclass(frozen=True)
+class LyapunovTransition:
+    """``P -> F P F^T + Q_d``: the Lyapunov flow over one step for a frozen A.
+
+    ``F = exp(A tau)`` and ``Q_d`` depend on A, Theta and tau only; the observer keeps
+    them while its linearization is unchanged, so the block exponential is computed once
+    per refresh of A, not once per step.
+    """
+
+    f: np.ndarray
+    q_d: np.ndarray
+
+    @classmethod
+    def of(cls, a: np.ndarray, theta: np.ndarray, tau: float) -> LyapunovTransition:
+        """Van Loan's block exponential ``exp([[-A, Theta], [0, A^T]] tau)``."""
+        n = a.shape[0]
+        block = np.zeros((2 * n, 2 * n))
+        block[:n, :n] = -a
+        block[:n, n:] = theta
+        block[n:, n:] = a.T
+        e = la.expm(block * tau)
+        f = e[n:, n:].T
+        q_d = f @ e[:n, n:]
+        return cls(f, 0.5 * (q_d + q_d.T))
+
+    def apply(self, p: np.ndarray) -> np.ndarray:
+        out = self.f @ p @ self.f.T + self.q_d
+        return 0.5 * (out + out.T)
+
+
 def lyapunov_flow(p: np.ndarray, a: np.ndarray, theta: np.ndarray, tau: float) -> np.ndarray:
     """Exact solution of ``dP/dt = A P + P A^T + Theta`` over ``tau`` (Van Loan)."""
-    n = a.shape[0]
-    block = np.zeros((2 * n, 2 * n))
-    block[:n, :n] = -a
-    block[:n, n:] = theta
-    block[n:, n:] = a.T
-    e = la.expm(block * tau)
-    f = e[n:, n:].T
-    q_d = f @ e[:n, n:]
-    out = f @ p @ f.T + q_d
-    return 0.5 * (out + out.T)
+    return LyapunovTransition.of(a, theta, tau).apply(p)
 
 
 def riccati_step(p: np.ndarray, a: np.ndarray, c: np.ndarray, theta: np.ndarray, xi: np.ndarray,
-                 dt: float) -> np.ndarray:
-    """Advance P by dt with A and C frozen (Strang splitting, see the module docstring)."""
+                 dt: float, transition: LyapunovTransition | None = None) -> np.ndarray:
+    """Advance P by dt with A and C frozen (Strang splitting, see the module docstring).
+
+    ``transition``: the Lyapunov flow of (A, Theta, dt) if already computed.
+    """
+    transition = transition or LyapunovTransition.of(a, theta, dt)
     p = measurement_flow(p, c, xi, 0.5 * dt)
-    p = lyapunov_flow(p, a, theta, dt)
+    p = transition.apply(p)
     return measurement_flow(p, c, xi, 0.5 * dt)
