@@ -109,6 +109,8 @@ class QuadraticConstraints:
             self.b = np.zeros((m, n))
         self.c = np.array(self._c, dtype=float)
         self._driver_rows = np.array(sorted(self._drivers), dtype=int)
+        self._drive_t: float | None = None
+        self._drive_values = np.zeros((3, m))
         self._built = True
 
     # --------------------------------------------------------------- evaluation
@@ -120,10 +122,17 @@ class QuadraticConstraints:
         return (self.hs @ q).reshape(self.size, self.n)
 
     def _drive(self, t: float, which: int) -> np.ndarray:
-        out = np.zeros(self.size)
-        for row in self._driver_rows:
-            out[row] = self._drivers[row](t)[which]
-        return out
+        """``f(t)``, ``df/dt`` or ``d2f/dt2`` of every row (zero off the drivers).
+
+        The drivers are evaluated once per distinct t: a Newton iteration and the
+        velocity and acceleration problems ask for the same instant several times.
+        """
+        if t != self._drive_t:
+            values = np.zeros((3, self.size))
+            for row in self._driver_rows:
+                values[:, row] = self._drivers[row](t)
+            self._drive_t, self._drive_values = t, values
+        return self._drive_values[which]
 
     def phi(self, q: np.ndarray, t: float) -> np.ndarray:
         """Phi(q, t)."""
@@ -159,11 +168,6 @@ def _set_block(q: np.ndarray, expr: Linear3, value: np.ndarray) -> None:
         q[start:start + 3] = value / coef
 
 
-def _add(row: np.ndarray, expr: Linear3, value: np.ndarray) -> None:
-    for coef, start in expr.terms:
-        row[start:start + 3] += coef * value
-
-
 @dataclass
 class AngleConstraints:
     """Relative-angle coordinates: ``(u.a) sin(theta) + (u.b) cos(theta) = 0``.
@@ -175,6 +179,7 @@ class AngleConstraints:
 
     n: int
     items: list[_Angle] = field(default_factory=list)
+    _stack: _AngleEvaluator | None = field(default=None, init=False, repr=False)
 
     def add(self, label: str, u: Linear3, a: Linear3, b: Linear3, theta: int, w: Linear3 | None = None) -> None:
         """``u`` turns by ``theta`` from ``a`` towards ``-b``; ``w`` (optional) from ``b`` towards ``a``."""
@@ -186,12 +191,17 @@ class AngleConstraints:
         The equation alone is also solved by ``-u``; seeding the position problem's guess
         from the angle keeps Newton-Raphson on the right branch for any angle.
         """
-        for x in self.items:
-            a, b = x.a.value(q), x.b.value(q)
-            s, c = np.sin(q[x.theta]), np.cos(q[x.theta])
-            _set_block(q, x.u, c * a - s * b)
+        if not self.items:
+            return
+        ev = self._evaluator()
+        a, b = ev.values(ev.a, q), ev.values(ev.b, q)
+        s, c = np.sin(q[ev.theta]), np.cos(q[ev.theta])
+        u_new = c[:, None] * a - s[:, None] * b
+        w_new = s[:, None] * a + c[:, None] * b
+        for k, x in enumerate(self.items):
+            _set_block(q, x.u, u_new[k])
             if x.w is not None:
-                _set_block(q, x.w, s * a + c * b)
+                _set_block(q, x.w, w_new[k])
 
     @property
     def size(self) -> int:
@@ -201,36 +211,86 @@ class AngleConstraints:
     def labels(self) -> list[str]:
         return [x.label for x in self.items]
 
+    def _evaluator(self) -> _AngleEvaluator:
+        if self._stack is None or self._stack.count != self.size:
+            self._stack = _AngleEvaluator.of(self.items, self.n)
+        return self._stack
+
     def phi(self, q: np.ndarray) -> np.ndarray:
-        out = np.empty(self.size)
-        for k, x in enumerate(self.items):
-            u, a, b = x.u.value(q), x.a.value(q), x.b.value(q)
-            s, c = np.sin(q[x.theta]), np.cos(q[x.theta])
-            out[k] = (u @ a) * s + (u @ b) * c
-        return out
+        if not self.items:
+            return np.zeros(0)
+        ev = self._evaluator()
+        u, a, b = ev.values(ev.u, q), ev.values(ev.a, q), ev.values(ev.b, q)
+        s, c = np.sin(q[ev.theta]), np.cos(q[ev.theta])
+        return _dot(u, a) * s + _dot(u, b) * c
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Rows ``(a s + b c)^T U + (u s)^T A + (u c)^T B``, plus ``dPhi/dtheta`` on theta."""
         jac = np.zeros((self.size, self.n))
-        for k, x in enumerate(self.items):
-            u, a, b = x.u.value(q), x.a.value(q), x.b.value(q)
-            s, c = np.sin(q[x.theta]), np.cos(q[x.theta])
-            _add(jac[k], x.u, a * s + b * c)
-            _add(jac[k], x.a, u * s)
-            _add(jac[k], x.b, u * c)
-            jac[k, x.theta] += (u @ a) * c - (u @ b) * s
+        if not self.items:
+            return jac
+        ev = self._evaluator()
+        u, a, b = ev.values(ev.u, q), ev.values(ev.a, q), ev.values(ev.b, q)
+        s, c = np.sin(q[ev.theta]), np.cos(q[ev.theta])
+        weights = np.hstack([a * s[:, None] + b * c[:, None], u * s[:, None], u * c[:, None]])
+        jac += np.einsum("ki,kin->kn", weights, ev.uab)
+        jac[np.arange(self.size), ev.theta] += _dot(u, a) * c - _dot(u, b) * s
         return jac
 
     def acceleration_term(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """``qd^T Phi_qq qd`` for each equation."""
-        out = np.empty(self.size)
-        for k, x in enumerate(self.items):
-            u, a, b = x.u.value(q), x.a.value(q), x.b.value(q)
-            ud, ad, bd = x.u.rate(qd), x.a.rate(qd), x.b.rate(qd)
-            s, c = np.sin(q[x.theta]), np.cos(q[x.theta])
-            w = qd[x.theta]
-            out[k] = (
-                -w * w * ((u @ a) * s + (u @ b) * c)
-                + 2.0 * w * (c * (ud @ a + u @ ad) - s * (ud @ b + u @ bd))
-                + 2.0 * (s * (ud @ ad) + c * (ud @ bd))
-            )
-        return out
+        if not self.items:
+            return np.zeros(0)
+        ev = self._evaluator()
+        u, a, b = ev.values(ev.u, q), ev.values(ev.a, q), ev.values(ev.b, q)
+        ud, ad, bd = ev.rates(ev.u, qd), ev.rates(ev.a, qd), ev.rates(ev.b, qd)
+        s, c = np.sin(q[ev.theta]), np.cos(q[ev.theta])
+        w = qd[ev.theta]
+        return (
+            -w * w * (_dot(u, a) * s + _dot(u, b) * c)
+            + 2.0 * w * (c * (_dot(ud, a) + _dot(u, ad)) - s * (_dot(ud, b) + _dot(u, bd)))
+            + 2.0 * (s * _dot(ud, ad) + c * _dot(ud, bd))
+        )
+
+
+def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Row-wise dot product of two ``(k, 3)`` arrays."""
+    return np.einsum("ki,ki->k", x, y)
+
+
+@dataclass(frozen=True)
+class _Stacked:
+    """k linear 3-vector expressions as one matrix: ``values = (flat @ q).reshape(k, 3) + const``."""
+
+    matrix: np.ndarray   # (k, 3, n)
+    flat: np.ndarray     # (3 k, n)
+    const: np.ndarray    # (k, 3)
+
+    @classmethod
+    def of(cls, exprs: list[Linear3], n: int) -> _Stacked:
+        matrix = np.array([e.matrix(n) for e in exprs])
+        return cls(matrix, matrix.reshape(-1, n), np.array([e.const for e in exprs], dtype=float))
+
+
+@dataclass(frozen=True)
+class _AngleEvaluator:
+    """The u, a, b expressions of every angle equation, stacked for vectorized evaluation."""
+
+    count: int
+    u: _Stacked
+    a: _Stacked
+    b: _Stacked
+    theta: np.ndarray
+    uab: np.ndarray      # (k, 9, n): the matrices of u, a and b side by side
+
+    @classmethod
+    def of(cls, items: list[_Angle], n: int) -> _AngleEvaluator:
+        u, a, b = (_Stacked.of([getattr(x, name) for x in items], n) for name in "uab")
+        return cls(len(items), u, a, b, np.array([x.theta for x in items], dtype=int),
+                   np.concatenate([u.matrix, a.matrix, b.matrix], axis=1))
+
+    def values(self, stacked: _Stacked, q: np.ndarray) -> np.ndarray:
+        return (stacked.flat @ q).reshape(self.count, 3) + stacked.const
+
+    def rates(self, stacked: _Stacked, qd: np.ndarray) -> np.ndarray:
+        return (stacked.flat @ qd).reshape(self.count, 3)

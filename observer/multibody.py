@@ -15,6 +15,7 @@ import numpy as np
 from observer.bodies import NaturalBody
 from observer.constraints import AngleConstraints, QuadraticConstraints
 from observer.coordinates import CoordinateVector, block
+from observer.force_batches import batch_force_elements
 
 
 class ForceElement(Protocol):
@@ -75,6 +76,7 @@ class MultibodySystem:
                     self.mass[si:si + 3, sj:sj + 3] += blocks[i, j] * eye
                 # gravity: the body's weight at its CoM, M_body @ [g, 0, 0, 0]
                 self.gravity_force[si:si + 3] += blocks[i, 0] * g
+        self._batch_forces()
 
     @property
     def n(self) -> int:
@@ -107,8 +109,21 @@ class MultibodySystem:
         ])
 
     def applied_forces(self, q: np.ndarray, qd: np.ndarray, t: float) -> np.ndarray:
-        """Q(q, qd, t): gravity plus every force element."""
+        """Q(q, qd, t): gravity plus every force element (springs and tires in batches)."""
+        if self._batched_from != len(self.forces):   # an element was added after build()
+            self._batch_forces()
+        qforce = self.gravity_force.copy()
+        for element in self._batched:
+            element.add_to(qforce, q, qd, t)
+        return qforce
+
+    def applied_forces_one_by_one(self, q: np.ndarray, qd: np.ndarray, t: float) -> np.ndarray:
+        """Q(q, qd, t) summed element by element: the reference for the batched sum."""
         qforce = self.gravity_force.copy()
         for element in self.forces:
             element.add_to(qforce, q, qd, t)
         return qforce
+
+    def _batch_forces(self) -> None:
+        self._batched = batch_force_elements(self.forces, self.n)
+        self._batched_from = len(self.forces)
