@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from studies.passat_observer import main
 
 
@@ -25,3 +27,24 @@ def test_short_study_writes_figure4_table1_and_errors(tmp_path):
     s2 = json.loads((out / "summary.json").read_text())
     assert s2["prototype_cached"]
     assert "cached run" in (out / "table1.md").read_text()
+
+
+@pytest.mark.slow
+def test_full_study_observer_tracks_the_prototype(tmp_path):
+    """The README's main command on its defaults (22.9 s at 1 ms, fresh prototype run):
+    the paper's result, the observer far closer to the prototype than the model."""
+    out = tmp_path / "po"
+    assert main(["--out", str(out), "--cache-dir", str(tmp_path / "cache")]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert {r: s["runs"][r]["steps"] for r in ("prototype", "model", "observer")} == {
+        "prototype": 22900, "model": 22900, "observer": 22900}
+    model, observer = s["errors"]["model"], s["errors"]["observer"]
+    # the extra 100 kg: the model sits lower and pitches; the observer removes most of it
+    assert model["com_z"]["rms"] > 5e-3
+    assert observer["com_z"]["rms"] < 0.05 * model["com_z"]["rms"]
+    assert observer["pitch"]["rms"] < 0.05 * model["pitch"]["rms"]
+    # the model drifts along the course (heavier car, same torque); the observer does not
+    assert model["com_x"]["rms"] > 1.0 and observer["com_x"]["rms"] < 1e-2
+    for name, e in observer["channels"].items():
+        assert e["rms"] < model["channels"][name]["rms"], name
+    assert s["runs"]["observer"]["iterations_per_step"] < 3.0
