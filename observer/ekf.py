@@ -36,24 +36,13 @@ import numpy as np
 import scipy.linalg as la
 
 from observer.dense_solvers import LUFactor
+from observer.filter_interface import Estimate, MeasurementError, check_measurement
 from observer.integrator import NewtonError, newton
 from observer.matrix_r import KinematicState, MatrixR
 from observer.riccati import CovarianceError, LyapunovTransition, check_covariance, kalman_gain, riccati_step
 
 
-class MeasurementError(ValueError):
-    """A measurement sample is malformed: wrong size, NaN/Inf, or out of time order."""
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """One observer output: time, independent positions and velocities, covariance."""
-
-    t: float
-    z: np.ndarray
-    w: np.ndarray
-    p: np.ndarray
-    newton_iterations: int
+__all__ = ["EKFObserver", "Estimate", "Linearization", "MeasurementError", "TwoSizeObserver"]
 
 
 class Linearization(NamedTuple):
@@ -177,26 +166,6 @@ class EKFObserver:
             dwv[:, j] = (k.accelerations(k.with_velocity(state, w + e)) - dw0) / eps
         return mbar, -mbar @ dz, -mbar @ dwv
 
-    def _check_measurement(self, t: float, y: np.ndarray | None) -> np.ndarray | None:
-        if not np.isfinite(t) or abs(t - (self.t + self.dt)) > 1e-9 * max(1.0, abs(t)):
-            raise MeasurementError(
-                f"measurement at t = {t!r} s: expected the next sample at t = {self.t + self.dt:.9g} s "
-                f"(fixed step {self.dt} s, time stamps must increase by it)"
-            )
-        if y is None:
-            return None
-        y = np.asarray(y, dtype=float)
-        if y.shape != (self.kinematics.n_independent,):
-            raise MeasurementError(
-                f"measurement at t = {t:.6f} s has shape {y.shape}, expected ({self.kinematics.n_independent},)"
-            )
-        if not np.all(np.isfinite(y)):
-            bad = np.flatnonzero(~np.isfinite(y)).tolist()
-            raise MeasurementError(
-                f"measurement at t = {t:.6f} s has non-finite channels {bad}: pass y=None for a predict-only step"
-            )
-        return y
-
     # ------------------------------------------------------------------ online API
     def update(self, t: float, y: np.ndarray | None) -> Estimate:
         """Feed the measurement ``y`` taken at ``t`` (one step after the last); get the estimate.
@@ -204,7 +173,7 @@ class EKFObserver:
         ``y=None`` (a missing sample) makes a predict-only step: the model runs on with
         K = 0 and P grows by the Lyapunov flow alone.
         """
-        y = self._check_measurement(t, y)
+        y = check_measurement(t, y, self.t, self.dt, self.kinematics.n_independent)
         blocks = self._blocks
         if y is None:
             self.p = blocks.transition.apply(self.p)

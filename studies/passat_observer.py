@@ -73,7 +73,8 @@ def prototype_run(params, maneuver, dt: float, t_end: float | None, cache: Path 
     key = _cache_key(params.source, maneuver.source, dt, t_end)
     if cache is None:
         return Prototype(params, maneuver, dt).simulate(t_end), False
-    run_file, key_file = cache / "prototype.npz", cache / "prototype.key"
+    # one file per key: runs of other horizons or inputs (other studies') stay cached
+    run_file, key_file = cache / f"prototype-{key[:16]}.npz", cache / f"prototype-{key[:16]}.key"
     if run_file.is_file() and key_file.is_file() and key_file.read_text() == key:
         return VehicleRun.load_npz(run_file), True
     run = Prototype(params, maneuver, dt).simulate(t_end)

@@ -1,0 +1,290 @@
+"""A discrete unscented Kalman filter on the matrix-R model, beside the continuous EKF.
+
+It has the online interface of :class:`observer.ekf.EKFObserver` (``update(t, y)``
+returning an :class:`~observer.ekf.Estimate`), so that a recording loop written for the
+EKF runs it unchanged. The filter is filterpy's ``UnscentedKalmanFilter`` with
+``MerweScaledSigmaPoints``; this module supplies the model.
+
+Model, in the symbols of :mod:`observer.ekf` and :mod:`observer.integrator`
+---------------------------------------------------------------------------
+State ``x = (z, w)`` of size ``n = 2 n_i``. Process, one step ``t_k -> t_k + dt``::
+
+    x_{k+1} = f_d(x_k) + process noise,       covariance Q_d
+    y_{k+1} = C x_{k+1} + sensor noise,       covariance R_d,    C = [I 0]   (Eq. 11)
+
+with ``f_d`` one step of the model's trapezoidal rule, Eqs. (14)-(20) with the Kalman
+terms zero: from ``(z_k, w_k)`` the position and velocity problems give ``q_k`` (seeded
+from the current estimate's q) and Eq. (6) gives ``dw_k = Mbar^{-1} Qbar``; then
+``g(z_{k+1}) = dt^2/4 [Mbar dw - Qbar]_{k+1} = 0`` (Eq. 19) is solved by Newton-Raphson
+and ``w_{k+1} = 2/dt z_{k+1} - (2/dt z_k + w_k)`` (Eq. 15).
+
+Discrete covariances from the EKF's continuous ones
+---------------------------------------------------
+* ``Q_d = Theta dt``. Theta is the intensity of the white process noise of the
+  continuous model ``dx/dt = f(x) + noise``; over one step it adds
+  ``int_0^dt exp(A s) Theta exp(A^T s) ds = Theta dt + (A Theta + Theta A^T) dt^2/2 + O(dt^3)``
+  (the ``Q_d`` of :func:`observer.riccati.lyapunov_flow`). The UKF forms no A, so it keeps
+  the first-order term.
+* ``R_d = Xi / dt``. Xi is the intensity of the continuous measurement noise; a sample
+  that averages it over the sampling period dt has the variance ``Xi / dt``. Conversely
+  :class:`observer.covariances.ObserverCovariances` sets ``Xi = sigma^2 dt`` for a
+  sensor of standard deviation sigma per sample, so that ``R_d = sigma^2``.
+
+The unscented filter
+--------------------
+Merwe's scaled sigma points with ``lambda = alpha^2 (n + kappa) - n``::
+
+    chi_0 = x,    chi_{i}, chi_{n+i} = x +- [sqrt((n + lambda) P)]_i
+    Wm_0 = lambda / (n + lambda),    Wc_0 = Wm_0 + 1 - alpha^2 + beta,
+    Wm_i = Wc_i = 1 / (2 (n + lambda))
+
+predict: ``x- = sum Wm_i f_d(chi_i)``, ``P- = sum Wc_i (f_d(chi_i) - x-)(f_d(chi_i) - x-)^T + Q_d``;
+update (h linear, so the unscented transform of h is exact)::
+
+    S = C P- C^T + R_d,   K = P- C^T S^{-1},   x = x- + K (y - C x-),   P = P- - K S K^T
+
+Defaults ``alpha = 1, beta = 2, kappa = 0`` give ``lambda = 0``: every weight is
+non-negative (``Wm_0 = 0``, ``Wc_0 = 2``), so ``P-`` is positive definite by
+construction, and the sigma points lie ``sqrt(n)`` standard deviations from the mean. A
+small alpha concentrates them (closer to the EKF's linearization) but makes ``Wm_0`` and
+``Wc_0`` large and negative: the sigma-point steps' Newton error (``tol``) then reaches
+the mean multiplied by about ``1 / alpha^2``, and ``P-`` may lose definiteness. On the
+car at rest the default spread is too wide for the model itself: the default P0 puts
+sigma points ``sqrt(28) x 0.1 = 0.53`` rad/s of wheel spin (or m/s of suspension
+velocity) from the mean, where the trapezoidal Newton of the tire law at standstill does
+not converge; ``studies.filter_comparison`` uses ``alpha = 0.1`` there.
+
+Cost: every step integrates ``2 n + 1`` sigma points, each a kinematic solution and a
+trapezoidal step of the model, against one step (plus the Riccati equation) for the EKF.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+from observer.filter_interface import Estimate, check_measurement
+from observer.integrator import NewtonError, TrapezoidalIntegrator
+from observer.matrix_r import KinematicState, MatrixR, PositionProblemError
+from observer.riccati import CovarianceError, check_covariance
+
+
+class SigmaPointError(NewtonError):
+    """A sigma point's model step failed (position problem, Newton, singular mass, NaN)."""
+
+
+def discrete_covariances(theta: np.ndarray, xi: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Discrete process and measurement covariances of the continuous intensities.
+
+    Parameters
+    ----------
+    theta, xi
+        Process and measurement noise intensities of the continuous EKF.
+    dt
+        Sampling period.
+
+    Returns
+    -------
+    ``Q_d = Theta dt`` and ``R_d = Xi / dt`` (see the module docstring for why).
+    """
+    return theta * dt, xi / dt
+
+
+def make_unscented_filter(
+    fx: Callable[..., np.ndarray], hx: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, p0: np.ndarray,
+    q_d: np.ndarray, r_d: np.ndarray, dt: float, alpha: float, beta: float, kappa: float,
+) -> UnscentedKalmanFilter:
+    """filterpy's UKF with Merwe's scaled sigma points, set to a first estimate.
+
+    Parameters
+    ----------
+    fx, hx
+        Process model ``fx(x, dt, **kw) -> x`` and measurement model ``hx(x) -> y``.
+    x0, p0
+        Initial mean and covariance.
+    q_d, r_d
+        Discrete process and measurement covariances.
+    dt
+        Step passed to ``fx``.
+    alpha, beta, kappa
+        Sigma-point parameters (module docstring).
+    """
+    n = len(x0)
+    points = MerweScaledSigmaPoints(n, alpha=alpha, beta=beta, kappa=kappa)
+    ukf = UnscentedKalmanFilter(dim_x=n, dim_z=r_d.shape[0], dt=dt, hx=hx, fx=fx, points=points)
+    ukf.x = np.array(x0, dtype=float)
+    ukf.P = np.array(p0, dtype=float)
+    ukf.Q = np.array(q_d, dtype=float)
+    ukf.R = np.array(r_d, dtype=float)
+    return ukf
+
+
+@dataclass
+class UnscentedObserver:
+    """Discrete unscented Kalman filter on the matrix-R model (see the module docstring).
+
+    Parameters
+    ----------
+    kinematics
+        Matrix-R solvers of the model.
+    z0, w0
+        Initial estimate of the independent positions and velocities.
+    dt
+        Fixed time step (the sensors' sampling period).
+    theta, xi, p0
+        The EKF's continuous process and measurement noise intensities (2n_i, n_i square)
+        and the initial covariance (2n_i square), SPD; converted to ``Q_d = Theta dt``,
+        ``R_d = Xi / dt``.
+    t0
+        Time of the initial estimate.
+    alpha, beta, kappa
+        Merwe's sigma-point parameters: spread (``0 < alpha <= 1``), prior knowledge of
+        the distribution (2 is optimal for a Gaussian) and secondary scaling.
+    tol, max_iter, fd_step
+        Newton tolerance, iteration limit and force-difference step of the sigma-point
+        steps (:class:`~observer.integrator.TrapezoidalIntegrator`).
+    """
+
+    kinematics: MatrixR
+    z0: np.ndarray
+    w0: np.ndarray
+    dt: float
+    theta: np.ndarray
+    xi: np.ndarray
+    p0: np.ndarray
+    t0: float = 0.0
+    alpha: float = 1.0
+    beta: float = 2.0
+    kappa: float = 0.0
+    tol: float = 1e-9
+    max_iter: int = 12
+    fd_step: float = 1e-7
+    counters: dict[str, int] = field(default_factory=lambda: {
+        "steps": 0, "sigma_point_steps": 0, "newton_iterations": 0, "predict_only_steps": 0,
+        "tangent_evaluations": 0})
+
+    def __post_init__(self) -> None:
+        ni = self.kinematics.n_independent
+        if not (np.isfinite(self.dt) and self.dt > 0.0):
+            raise ValueError(f"time step dt = {self.dt!r} must be positive")
+        if not (0.0 < self.alpha <= 1.0):
+            raise ValueError(f"alpha = {self.alpha!r} must be in (0, 1]")
+        if not (2 * ni + self.kappa > 0.0 and np.isfinite(self.beta)):
+            raise ValueError(f"kappa = {self.kappa!r} must exceed -2 n_i = {-2 * ni}; beta = {self.beta!r}")
+        self.theta = check_covariance("Theta", self.theta, 2 * ni)
+        self.xi = check_covariance("Xi", self.xi, ni)
+        self.p0 = check_covariance("P0", self.p0, 2 * ni)
+        self._ni = ni
+        self.q_d, self.r_d = discrete_covariances(self.theta, self.xi, self.dt)
+        # one integrator for every sigma point: its tangent is reused (modified Newton)
+        self._integrator = TrapezoidalIntegrator(
+            self.kinematics, np.asarray(self.z0, float), np.asarray(self.w0, float), self.dt, t0=self.t0,
+            tol=self.tol, max_iter=self.max_iter, fd_step=self.fd_step)
+        self.t = self.t0
+        self.state = self._integrator.state
+        self.z = self.state.q[self.kinematics.iz].copy()
+        self.w = np.asarray(self.w0, dtype=float).copy()
+        self.dw = self._integrator.zdd.copy()
+        self.filter = make_unscented_filter(self._propagate, self._measure, np.concatenate([self.z, self.w]),
+                                            self.p0, self.q_d, self.r_d, self.dt,
+                                            self.alpha, self.beta, self.kappa)
+        self._q_seed = self.state.q
+        self._sigma_index = 0
+
+    @property
+    def p(self) -> np.ndarray:
+        """The filter's covariance P (2n_i square)."""
+        return self.filter.P
+
+    # ------------------------------------------------------------------ the model
+    def _measure(self, x: np.ndarray) -> np.ndarray:
+        """``h(x) = z = C x``, ``C = [I 0]`` (Eq. 11)."""
+        return x[:self._ni]
+
+    def _propagate(self, x: np.ndarray, dt: float, t: float) -> np.ndarray:
+        """``f_d(x)``: one trapezoidal step of the model from ``x = (z, w)`` at ``t`` (Eqs. 14-20)."""
+        ni, integ, k = self._ni, self._integrator, self.kinematics
+        index, self._sigma_index = self._sigma_index, self._sigma_index + 1
+        z, w = x[:ni], x[ni:]
+        before = integ.counters["newton_iterations"]
+        try:
+            start = k.kinematics(self._q_seed, z, w, t)   # Eqs. (3)-(4), seeded at the estimate
+            integ.t, integ.state, integ.z, integ.zd = t, start, start.q[k.iz].copy(), w.copy()
+            integ.zdd = k.accelerations(start)              # Eq. (6)
+            integ.step()                                   # Eqs. (15), (19), (20)
+        except (PositionProblemError, NewtonError, np.linalg.LinAlgError) as exc:
+            raise SigmaPointError(self._sigma_message(index, t, z, w, str(exc))) from exc
+        finally:
+            self.counters["newton_iterations"] += integ.counters["newton_iterations"] - before
+        out = np.concatenate([integ.z, integ.zd])
+        if not np.all(np.isfinite(out)):
+            raise SigmaPointError(self._sigma_message(index, t, z, w, "non-finite state at the step's end"))
+        return out
+
+    def _sigma_message(self, index: int, t: float, z: np.ndarray, w: np.ndarray, why: str) -> str:
+        return (f"UKF sigma point {index} of {4 * self._ni + 1} failed in the step "
+                f"t = {t:.6f} -> {t + self.dt:.6f} s (|z - z_mean| = {np.max(np.abs(z - self.z)):.3e}, "
+                f"|w - w_mean| = {np.max(np.abs(w - self.w)):.3e}): {why}; a smaller alpha or P "
+                f"brings the sigma points closer to the mean")
+
+    def _check_p(self, t: float, stage: str) -> None:
+        try:
+            np.linalg.cholesky(self.filter.P)
+        except np.linalg.LinAlgError:
+            raise CovarianceError(f"UKF covariance P lost positive definiteness at t = {t:.6f} s ({stage})") from None
+
+    def _predict(self, t: float) -> None:
+        """Sigma points through f_d from the estimate at ``self.t``: x- and P- at ``t``."""
+        self._sigma_index = 0
+        self._q_seed = self.state.q
+        try:
+            self.filter.predict(t=self.t)
+        except np.linalg.LinAlgError as exc:   # filterpy's Cholesky of (n + lambda) P
+            raise CovarianceError(f"UKF covariance P is not positive definite at t = {t:.6f} s: {exc}") from None
+        self.counters["sigma_point_steps"] += self._sigma_index
+        self._check_p(t, "prediction")
+
+    def _mean_state(self, t: float) -> KinematicState:
+        """The kinematics at the new mean, seeded by a Taylor step of the last estimate's q."""
+        s, dt = self.state, self.dt
+        q_guess = s.q + dt * s.qd + 0.5 * dt**2 * (s.r @ self.dw + s.c)
+        x = self.filter.x
+        return self.kinematics.kinematics(q_guess, x[:self._ni], x[self._ni:], t)
+
+    # ------------------------------------------------------------------ online API
+    def update(self, t: float, y: np.ndarray | None) -> Estimate:
+        """Feed the measurement ``y`` taken at ``t`` (one step after the last); get the estimate.
+
+        ``y=None`` (a missing sample) makes a predict-only step: P grows by the spread of
+        the sigma points and Q_d.
+
+        Raises
+        ------
+        MeasurementError
+            Malformed ``y`` or a time stamp that is not the next sample's.
+        SigmaPointError
+            A sigma point's model step failed (names t).
+        CovarianceError
+            P lost positive definiteness (names t).
+        """
+        y = check_measurement(t, y, self.t, self.dt, self._ni)
+        newton_before = self.counters["newton_iterations"]
+        self._predict(t)
+        if y is None:
+            self.counters["predict_only_steps"] += 1
+        else:
+            self.filter.update(y)
+            self.filter.P = 0.5 * (self.filter.P + self.filter.P.T)
+            self._check_p(t, "measurement update")
+        state = self._mean_state(t)
+        self.t, self.state = t, state
+        self.z = state.q[self.kinematics.iz].copy()
+        self.w = self.filter.x[self._ni:].copy()
+        self.dw = self.kinematics.accelerations(state)
+        self.counters["steps"] += 1
+        self.counters["tangent_evaluations"] = self._integrator.counters["tangent_evaluations"]
+        iterations = self.counters["newton_iterations"] - newton_before
+        return Estimate(self.t, self.z.copy(), self.w.copy(), self.filter.P.copy(), iterations)
