@@ -208,9 +208,12 @@ class EKFObserver:
         self._q_guess = self.state.q + dt * self.state.qd + 0.5 * dt**2 * qdd
         z_pred = self.z + dt * self.zd + 0.5 * dt**2 * self.dw
 
+        evaluated: list[tuple[np.ndarray, KinematicState]] = []   # the last trial point
+
         def residual(z: np.ndarray) -> np.ndarray:
             self.counters["residual_evaluations"] += 1
             state, delta, _, dw = self._trial(z, t, y, k1)
+            evaluated[:] = [(z, state)]
             mbar, qbar = self.kinematics.projected(state)
             correction = mbar @ (k2 @ delta) if has_measurement else 0.0
             return 0.25 * dt**2 * (mbar @ dw - qbar + correction)
@@ -232,7 +235,13 @@ class EKFObserver:
         if not converged:
             raise NewtonError(f"observer Newton-Raphson did not converge at t = {t:.6f} s "
                               f"(step {self.counters['steps'] + 1}) in {total} iterations, tangent refreshed")
-        state, delta, w, dw = self._trial(z, t, y, k1)
+        delta = z - y
+        w = 2.0 / dt * z - self._zhat + k1 @ delta
+        dw = 2.0 / dt * w - self._what
+        # the converged z is the last trial point plus a correction below tol: move that
+        # point's kinematics to it to first order instead of solving them again
+        z_last, state_last = evaluated[0]
+        state = self.kinematics.with_velocity(state_last, w, z - z_last)
         self.t, self.z, self.w, self.dw, self.state = t, z, w, dw, state
         self.zd = w - k1 @ delta
         if (self.counters["steps"] + 1) % self.refresh_every == 0:

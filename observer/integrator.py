@@ -120,9 +120,10 @@ class TrapezoidalIntegrator:
         return state, zd, zdd
 
     def _residual(self, z: np.ndarray, t: float) -> np.ndarray:
-        """Eq. (19) with Delta K = 0, written as dt^2/4 (Mbar zdd - Qbar)."""
+        """Eq. (19) with Delta K = 0, written as dt^2/4 (Mbar zdd - Qbar); keeps the trial point."""
         self.counters["residual_evaluations"] += 1
         state, _, zdd = self._kinematics_at(z, t)
+        self._last_trial = (z, state)
         mbar, qbar = self.kinematics.projected(state)
         return 0.25 * self.dt**2 * (mbar @ zdd - qbar)
 
@@ -170,7 +171,12 @@ class TrapezoidalIntegrator:
                 f"Newton-Raphson did not converge at t = {t_new:.6f} s (step "
                 f"{self.counters['steps'] + 1}) after {iterations} iterations with a fresh tangent"
             )
-        state, zd, zdd = self._kinematics_at(z, t_new)
+        zd = 2.0 / dt * z - self._zhat
+        zdd = 4.0 / dt**2 * z - self._wbar
+        # the converged z is the last trial point plus a correction below tol: move that
+        # point's kinematics to it to first order instead of solving them again
+        z_last, state_last = self._last_trial
+        state = self.kinematics.with_velocity(state_last, zd, z - z_last)
         if not (np.all(np.isfinite(state.q)) and np.all(np.isfinite(zd))):
             raise NewtonError(f"non-finite state at t = {t_new:.6f} s (step {self.counters['steps'] + 1})")
         self.t, self.z, self.zd, self.zdd, self.state = t_new, z, zd, zdd, state

@@ -155,17 +155,20 @@ class MatrixR:
         qd[self.id] += sol[:, ni]
         return self._with_acceleration_term(KinematicState(t, q, qd, np.zeros(n), r, position_iterations, factor))
 
-    def with_velocity(self, state: KinematicState, zd: np.ndarray) -> KinematicState:
+    def with_velocity(self, state: KinematicState, zd: np.ndarray, dz: np.ndarray | None = None) -> KinematicState:
         """The same configuration with other independent velocities: Eq. (4) and c anew.
 
         Reuses q, R and the factorization of ``state``; ``qd = R zd + S`` with the
-        rheonomic part S kept.
+        rheonomic part S kept. ``dz``: a last Newton correction (below the tolerance) to
+        apply to first order, ``q + R dz``; it leaves ``Phi`` at O(|dz|^2) and R, S off by
+        O(|dz|), which saves solving the kinematics again at the converged point.
         """
         if state.factor is None:
             raise ValueError("with_velocity needs a state from kinematics() or at_configuration()")
+        q = state.q if dz is None else state.q + state.r @ dz
         qd = state.qd + state.r @ (np.asarray(zd, dtype=float) - state.qd[self.iz])
         return self._with_acceleration_term(
-            KinematicState(state.t, state.q, qd, np.zeros(self.system.n), state.r, 0, state.factor))
+            KinematicState(state.t, q, qd, np.zeros(self.system.n), state.r, 0, state.factor))
 
     def _with_acceleration_term(self, state: KinematicState) -> KinematicState:
         """Fill ``c`` of Eq. (5): ``c[id] = -Phi_d^{-1} (dPhi_q/dt qd + Phi_tt)``."""

@@ -124,3 +124,19 @@ def test_reused_lyapunov_transition_equals_a_fresh_flow():
         fresh = lyapunov_flow(fresh, a, theta, 0.01)
     np.testing.assert_allclose(reused, fresh, atol=1e-14)
     np.testing.assert_allclose(lyapunov_flow(p, a, theta, 0.05), reused, atol=1e-12)
+
+
+def test_step_end_state_equals_the_kinematics_solved_at_the_converged_point(car):
+    """The integrator and the observer move the last trial point's kinematics to the
+    converged z to first order; solved anew there, they agree to the solver tolerances."""
+    from observer.integrator import TrapezoidalIntegrator
+
+    integ = TrapezoidalIntegrator(car.kinematics, model_static_state(car), np.zeros(14), 1e-3, t0=10.0)
+    for _ in range(30):                              # rack and torque moving at t = 10 s
+        integ.step()
+    s = integ.state
+    solved = car.kinematics.kinematics(s.q, integ.z, integ.zd, integ.t)
+    assert np.abs(car.system.phi(s.q, integ.t)).max() < 1e-10
+    np.testing.assert_allclose(s.q, solved.q, atol=1e-10)
+    np.testing.assert_allclose(s.qd, solved.qd, atol=1e-8)
+    np.testing.assert_allclose(car.kinematics.accelerations(s), car.kinematics.accelerations(solved), atol=1e-5)
