@@ -130,6 +130,36 @@ def simulate_model(
                    integ.counters["tangent_evaluations"])
 
 
+OBSERVER_FORMULATIONS = ("n_i", "2n_i")
+
+
+def car_observer(params: VehicleParameters, maneuver: Maneuver, dt: float, t0: float = 0.0, covariances=None,
+                 z0: np.ndarray | None = None, formulation: str = "n_i"):
+    """The car's EKF observer, ready for ``update(t, y)`` (the online entry point).
+
+    The model of ``params`` (the +100 kg car for the paper's study) at rest in its own
+    static equilibrium (or at ``z0``) at ``t0``, with ``covariances`` (default
+    :class:`~observer.covariances.ObserverCovariances` for ``dt``).
+
+    ``formulation``: ``"n_i"`` (Eq. 19, :class:`~observer.ekf.EKFObserver`) or ``"2n_i"``
+    (:class:`~observer.ekf.TwoSizeObserver`). Returns ``(car, observer)``; the caller
+    feeds one sample per ``dt`` (see :mod:`observer.filter_interface`). Run it with one
+    BLAS thread (``threadpoolctl.threadpool_limits(1, "blas")``): the matrices are small.
+    """
+    from observer.covariances import ObserverCovariances
+    from observer.ekf import EKFObserver, TwoSizeObserver
+
+    observers = {"n_i": EKFObserver, "2n_i": TwoSizeObserver}
+    if formulation not in observers:
+        raise ValueError(f"formulation = {formulation!r}: use one of {OBSERVER_FORMULATIONS}")
+    cov = covariances or ObserverCovariances(dt=dt)
+    car = build_car(params, maneuver)
+    z_start = model_static_state(car) if z0 is None else np.asarray(z0, dtype=float)
+    obs = observers[formulation](car.kinematics, z_start, np.zeros(len(z_start)), dt, cov.theta, cov.xi, cov.p0,
+                                 t0=t0)
+    return car, obs
+
+
 def simulate_observer(
     params: VehicleParameters,
     maneuver: Maneuver,
@@ -142,26 +172,15 @@ def simulate_observer(
 
     ``measurements`` is a recorded run (the prototype's); its channels at t_1, t_2, ... are
     fed one by one through :meth:`observer.ekf.EKFObserver.update`. The observer starts
-    from the model's own static equilibrium (or ``z0``) at rest.
-
-    ``formulation``: ``"n_i"`` (Eq. 19, :class:`~observer.ekf.EKFObserver`) or ``"2n_i"``
-    (:class:`~observer.ekf.TwoSizeObserver`). Returns the estimated run and the counters.
+    from the model's own static equilibrium (or ``z0``) at rest; see :func:`car_observer`.
+    Returns the estimated run and the counters.
     """
-    from observer.covariances import ObserverCovariances
-    from observer.ekf import EKFObserver, TwoSizeObserver
-
-    observers = {"n_i": EKFObserver, "2n_i": TwoSizeObserver}
-    if formulation not in observers:
-        raise ValueError(f"formulation = {formulation!r}: use 'n_i' or '2n_i'")
-
-    cov = covariances or ObserverCovariances(dt=measurements.dt)
-    car = build_car(params, maneuver)
-    z_start = model_static_state(car) if z0 is None else np.asarray(z0, dtype=float)
     steps = len(measurements.time) - 1
     with threadpool_limits(limits=1, user_api="blas"):
+        # as for the model: building the car and its static equilibrium is not timed
+        car, obs = car_observer(params, maneuver, measurements.dt, float(measurements.time[0]), covariances, z0,
+                                formulation)
         cpu0, wall0 = time.process_time(), time.perf_counter()
-        obs = observers[formulation](car.kinematics, z_start, np.zeros(14), measurements.dt, cov.theta, cov.xi,
-                                     cov.p0, t0=float(measurements.time[0]))
         rec = _Recorder(car, steps)
         rec.record(obs.state, obs.z, obs.dw)
         try:

@@ -8,8 +8,14 @@ shared machine affects all alike. The n_i and 2 n_i observer formulations are co
 the same way over ``--formulation-t-end`` seconds. Profiles of the model and of the
 observer (cProfile, ``--profile-t-end`` seconds) show where their time goes.
 
-Writes ``--out`` (default ``results/benchmark/``): ``summary.json``, ``table.md`` and
-``profile_model.txt``, ``profile_observer.txt``, with the command, revision and date.
+Online latency: the observer fed one sample at a time, as from a live sensor stream, over
+the first ``--latency-t-end`` seconds; the wall-clock time of each ``update(t, y)`` gives
+its median, 90th and 99th percentiles and maximum, the share of updates that miss the
+``dt`` deadline, and the cost of the steps that refresh the linearization (A, Eq. 9).
+
+Writes ``--out`` (default ``results/benchmark/``): ``summary.json``, ``table.md``,
+``latency.png`` and ``profile_model.txt``, ``profile_observer.txt``, with the command,
+revision and date.
 """
 
 from __future__ import annotations
@@ -19,16 +25,23 @@ import cProfile
 import io
 import pstats
 import statistics
+import time
 from pathlib import Path
 
-import numpy as np
+import matplotlib
 
-from observer.simulate import simulate_model, simulate_observer
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from observer.simulate import car_observer, simulate_model, simulate_observer
 from studies.cli import run_main
 from studies.provenance import atomic_output, provenance, write_json
 from vehicle.maneuver import load_maneuver
 from vehicle.parameters import MODEL_EXTRA_MASS_KG, load_parameters
 from vehicle.prototype import Prototype
+from vehicle.run import VehicleRun
 
 DEFAULT_OUT = Path("results/benchmark")
 
@@ -45,6 +58,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--profile-t-end", type=float, default=2.0)
     ap.add_argument("--formulation-t-end", type=float, default=1.0,
                     help="horizon of the n_i against 2 n_i observer comparison, s")
+    ap.add_argument("--latency-t-end", type=float, default=5.0,
+                    help="horizon of the per-update latency measurement, s")
     return ap.parse_args(argv)
 
 
@@ -61,6 +76,55 @@ def _profile(run) -> str:
     return out.getvalue()
 
 
+def update_latencies(params, maneuver, measurements: VehicleRun) -> dict:
+    """Wall-clock time of each ``update(t, y)``, one sample at a time (the online use).
+
+    Returns the latencies (s), which updates refreshed the linearization, and their
+    statistics against the deadline ``dt``.
+    """
+    steps = len(measurements.time) - 1
+    latency, refreshed = np.empty(steps), np.zeros(steps, dtype=bool)
+    with threadpool_limits(limits=1, user_api="blas"):
+        _, obs = car_observer(params, maneuver, measurements.dt, float(measurements.time[0]))
+        for k in range(steps):
+            before = obs.counters["tangent_evaluations"]
+            start = time.perf_counter()
+            obs.update(float(measurements.time[k + 1]), measurements.channels[k + 1])
+            latency[k] = time.perf_counter() - start
+            refreshed[k] = obs.counters["tangent_evaluations"] > before
+    dt = measurements.dt
+    return {
+        "latency_s": latency, "refreshed": refreshed,
+        "stats": {
+            "updates": steps, "dt_s": dt,
+            "median_s": float(np.median(latency)), "p90_s": float(np.percentile(latency, 90)),
+            "p99_s": float(np.percentile(latency, 99)), "max_s": float(latency.max()),
+            "mean_s": float(latency.mean()), "fraction_over_dt": float(np.mean(latency > dt)),
+            "refreshing_updates": int(refreshed.sum()),
+            "median_refreshing_s": float(np.median(latency[refreshed])) if refreshed.any() else None,
+            "median_other_s": float(np.median(latency[~refreshed])),
+            "share_of_time_in_refreshing_updates": float(latency[refreshed].sum() / latency.sum()),
+        },
+    }
+
+
+def _latency_figure(latency: dict, path: Path) -> None:
+    lat, refreshed, dt = 1e3 * latency["latency_s"], latency["refreshed"], latency["stats"]["dt_s"]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    bins = np.geomspace(max(lat.min(), 1e-3), lat.max() * 1.01, 60)
+    ax.hist([lat[~refreshed], lat[refreshed]], bins=bins, stacked=True,
+            label=["updates", "updates that refresh the linearization (A, Eq. 9)"])
+    ax.axvline(1e3 * dt, color="k", ls="--", label=f"deadline dt = {1e3 * dt:g} ms")
+    ax.set_xscale("log")
+    ax.set_xlabel("wall-clock time of one update(t, y) (ms)")
+    ax.set_ylabel("updates")
+    ax.set_title(f"observer, one sample at a time ({latency['stats']['updates']} updates, shared machine)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     prov = provenance("studies.benchmark", argv)  # the code as it is when the run starts
     if args.repeats < 1:
@@ -68,7 +132,9 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     params = load_parameters(args.params)
     maneuver = load_maneuver(args.maneuver)
     model_params = params.with_extra_chassis_mass(MODEL_EXTRA_MASS_KG)
-    rows, formulations = [], []
+    if not (np.isfinite(args.latency_t_end) and args.latency_t_end >= 10 * args.dt):
+        raise ValueError(f"--latency-t-end = {args.latency_t_end!r} s must cover at least 10 steps")
+    rows, formulations, latencies = [], [], []
     for k in range(args.repeats):
         proto = Prototype(params, maneuver, args.dt).simulate(args.t_end)
         model = simulate_model(params, maneuver, args.dt, args.t_end, z0=proto.channels[0])
@@ -91,11 +157,14 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
             "ratio_two_n_i_to_n_i": two.cpu_time_s / n_i.cpu_time_s,
             "max_estimate_difference": float(np.abs(two.channels - n_i.channels).max()),
         })
+        latencies.append(update_latencies(model_params, maneuver, proto.until(args.latency_t_end)))
         print(f"run {k + 1}: prototype {proto.cpu_time_s:.2f} s, model {model.cpu_time_s:.2f} s, "
               f"observer {observer.cpu_time_s:.2f} s; 2n_i/n_i {formulations[-1]['ratio_two_n_i_to_n_i']:.2f}",
               flush=True)
     med = {key: statistics.median(r[key] for r in rows) for key in rows[0]}
     fmed = {key: statistics.median(r[key] for r in formulations) for key in formulations[0]}
+    lmed = {key: statistics.median(x["stats"][key] for x in latencies)
+            for key in latencies[0]["stats"] if latencies[0]["stats"][key] is not None}
     steps, sim_t = rows[0]["steps"], rows[0]["simulated_time_s"]
     summary = {
         "provenance": prov,
@@ -104,10 +173,13 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         "runs": rows,
         "median": med,
         "formulations": {"t_end_s": args.formulation_t_end, "runs": formulations, "median": fmed},
-        "real_time_factor": {"prototype": med["prototype_cpu_time_s"] / sim_t, "model": med["model_cpu_time_s"] / sim_t},
+        "latency": {"t_end_s": args.latency_t_end, "runs": [x["stats"] for x in latencies], "median": lmed},
+        "real_time_factor": {"prototype": med["prototype_cpu_time_s"] / sim_t, "model": med["model_cpu_time_s"] / sim_t,
+                             "observer": med["observer_cpu_time_s"] / sim_t},
         "newton_iterations_per_step": {
             "prototype": med["prototype_newton_iterations"] / steps, "model": med["model_newton_iterations"] / steps,
-            "paper_model": 22935 / 22900,
+            "observer": med["observer_newton_iterations"] / steps,
+            "paper_model": 22935 / 22900, "paper_observer": 113817 / 22900,
         },
     }
     table = "\n".join([
@@ -130,6 +202,14 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         f"against {fmed['n_i_newton_iterations']:.0f}, largest estimate difference "
         f"{fmed['max_estimate_difference']:.1e}.",
         "",
+        f"Online latency, one sample at a time over the first {args.latency_t_end:g} s (wall clock, medians of "
+        f"{args.repeats} runs): median {1e3 * lmed['median_s']:.2f} ms, 90 % {1e3 * lmed['p90_s']:.2f} ms, "
+        f"99 % {1e3 * lmed['p99_s']:.2f} ms, max {1e3 * lmed['max_s']:.2f} ms against dt = {1e3 * args.dt:g} ms; "
+        f"{100 * lmed['fraction_over_dt']:.1f} % of the updates miss it. The {lmed['refreshing_updates']:.0f} "
+        f"updates that refresh the linearization take {1e3 * lmed.get('median_refreshing_s', float('nan')):.2f} ms "
+        f"(others {1e3 * lmed['median_other_s']:.2f} ms), "
+        f"{100 * lmed['share_of_time_in_refreshing_updates']:.0f} % of the time.",
+        "",
     ])
     profile_model = _profile(lambda: simulate_model(params, maneuver, args.dt, args.profile_t_end))
     short = Prototype(params, maneuver, args.dt).simulate(args.profile_t_end)
@@ -140,6 +220,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
                                       f"{summary['provenance']['git_revision']} -->\n" + table)
         (tmp / "profile_model.txt").write_text(profile_model)
         (tmp / "profile_observer.txt").write_text(profile_observer)
+        _latency_figure(latencies[-1], tmp / "latency.png")
     print(table)
     return summary
 
