@@ -73,6 +73,10 @@ class EKFObserver:
         Time of the initial estimate; each :meth:`update` must be one ``dt`` later.
     tol, max_iter
         Newton-Raphson tolerance on the position correction and iteration limit per try.
+        The limit is a cap, not a cost: a step converges in 1-3 iterations, but after a
+        jump in the sensors at standstill (a 1 mrad yaw outlier) the tires sit on the
+        friction ellipse's kink, where the refreshed tangent makes Newton cycle and only
+        the stale one converges, linearly, in about 17 iterations.
     fd_step
         Step of the forward differences of the applied forces (``jacobian="eq10"``).
     jacobian
@@ -93,7 +97,7 @@ class EKFObserver:
     p0: np.ndarray
     t0: float = 0.0
     tol: float = 1e-9
-    max_iter: int = 15
+    max_iter: int = 30
     fd_step: float = 1e-7
     jacobian: str = "finite-difference"
     refresh_every: int = 20

@@ -129,3 +129,20 @@ def test_state_matrix_against_finite_differences():
     z, w = np.array([THETA0]), np.array([2.0])
     state = k.kinematics(k.system.coordinates.initial_vector(), z, w, 0.0)
     np.testing.assert_allclose(obs._linearization(state)[3], _fd_jacobian(k, z, w), rtol=1e-3, atol=1e-4)
+
+
+def test_car_observer_survives_a_yaw_outlier_at_standstill():
+    """A 1 mrad jump of the yaw channel (10 sensor standard deviations) at rest, then
+    missing samples: the tires saturate at zero speed, and the observer must carry on."""
+    from observer.simulate import car_observer
+    from vehicle.maneuver import load_maneuver
+    from vehicle.parameters import load_parameters
+
+    _, obs = car_observer(load_parameters(variant="model"), load_maneuver(), dt=DT)
+    y = obs.z.copy()
+    y[3] += 1e-3                                      # v1_y: the yaw channel
+    for k in range(1, 61):
+        est = obs.update(k * DT, y if k <= 30 else None)
+    assert np.all(np.isfinite(est.z)) and np.all(np.isfinite(est.p))
+    assert abs(est.z[3] - y[3]) < 5e-4               # pulled most of the way to the outlier
+    assert obs.counters["predict_only_steps"] == 30
