@@ -159,7 +159,7 @@ class EKFObserver:
         w = state.qd[k.iz]
         mbar, _ = k.projected(state)
         dw0 = k.accelerations(state)
-        eps = 1e-6
+        eps = 1e-6   # ~sqrt(machine eps) of O(1) coordinates: no position solve's tolerance in f now
         ni = k.n_independent
         dz, dwv = np.empty((ni, ni)), np.empty((ni, ni))
         for j in range(ni):
