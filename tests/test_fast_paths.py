@@ -12,6 +12,7 @@ from observer.car import build_car
 from observer.dense_solvers import CholeskyFactor, LUFactor
 from observer.force_batches import TireBatch, batch_force_elements
 from observer.forces import WheelTire
+from observer.integrator import TrapezoidalIntegrator
 from observer.riccati import LyapunovTransition, lyapunov_flow
 from observer.simulate import model_static_state
 from vehicle.maneuver import load_maneuver
