@@ -130,8 +130,6 @@ def test_reused_lyapunov_transition_equals_a_fresh_flow():
 def test_step_end_state_equals_the_kinematics_solved_at_the_converged_point(car):
     """The integrator and the observer move the last trial point's kinematics to the
     converged z to first order; solved anew there, they agree to the solver tolerances."""
-    from observer.integrator import TrapezoidalIntegrator
-
     integ = TrapezoidalIntegrator(car.kinematics, model_static_state(car), np.zeros(14), 1e-3, t0=10.0)
     for _ in range(30):                              # rack and torque moving at t = 10 s
         integ.step()
