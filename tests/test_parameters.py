@@ -1,11 +1,13 @@
 """Parameter file: loading, the model variant, and every validation error."""
 
 import copy
+import re
 import tomllib
 
 import numpy as np
 import pytest
 
+from vehicle.corner_kinematics import solve_corner
 from vehicle.parameters import (
     DEFAULT_PARAMETER_FILE,
     MODEL_EXTRA_MASS_KG,
@@ -73,7 +75,7 @@ def _with(raw: dict, path: str, value=None, delete: bool = False) -> dict:
          "'chassis.inertia_kg_m2' must be symmetric"),
         ("rear.knuckle.inertia_kg_m2", [[0.1, 0, 0], [0, 0.1, 0], [0, 0, 5.0]], False,
          "'rear.knuckle.inertia_kg_m2' violates the triangle inequality"),
-        ("chassis.com_m", [1.0, 2.0], False, "'chassis.com_m' must have shape"),
+        ("chassis.com_m", [1.0, 2.0], False, r"'chassis.com_m' must be an array of shape \(3,\), got 2 entries"),
         ("front.spin_axis", [0.0, 2.0, 0.0], False, "'front.spin_axis' must be a unit vector"),
         ("front.ball_joint_m", [0.03, -0.69, -0.10], False, "'front.ball_joint_m' must be a left-side point"),
         ("rear.wheel.spin_inertia_kg_m2", 5.0, False, "'rear.wheel.spin_inertia_kg_m2' = 5.0 exceeds twice"),
@@ -101,3 +103,228 @@ def test_invalid_toml(tmp_path):
 def test_extra_mass_must_keep_mass_positive():
     with pytest.raises(ParameterError, match="chassis.mass_kg would become"):
         load_parameters().with_extra_chassis_mass(-2000.0)
+
+
+# --------------------------------------------------------------------------------------
+# Numbers: a bool or a string is no number, also inside an array
+# --------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "path, value, message",
+    [
+        # numpy would load these as 1.0 and 0.0
+        ("chassis.com_m", [True, 0.0, 0.2775], "'chassis.com_m[0]' must be a number, got True"),
+        ("front.spin_axis", [0.0, True, 0.0], "'front.spin_axis[1]' must be a number, got True"),
+        ("chassis.inertia_kg_m2", [[532.0, 0.0, 0.0], [0.0, 2311.0, False], [0.0, 0.0, 2572.0]],
+         "'chassis.inertia_kg_m2[1][2]' must be a number, got False"),
+        ("chassis.mass_kg", True, "'chassis.mass_kg' must be a number, got True"),
+        # numpy would convert these strings
+        ("chassis.com_m", [-1.08, "0.0", 0.2775], "'chassis.com_m[1]' must be a number, got '0.0'"),
+        ("rear.lower_link_m", [[-2.759, 0.3, -0.12], ["-2.729", 0.7, -0.12]],
+         "'rear.lower_link_m[1][0]' must be a number, got '-2.729'"),
+        ("rack.centre_m", [-0.2, 0.0, float("nan")], "'rack.centre_m[2]' must be finite, got nan"),
+        ("rear.lower_link_m", [[-2.759, 0.3, -0.12], [-2.729, 0.7]],
+         "'rear.lower_link_m' must be an array of shape (2, 3): 'rear.lower_link_m[1]' has 2 entries"),
+        ("rear.lower_link_m", [[-2.759, 0.3, -0.12], 0.7],
+         "'rear.lower_link_m' must be an array of shape (2, 3): 'rear.lower_link_m[1]' is 0.7"),
+        ("chassis.p1_m", 0.4686, "'chassis.p1_m' must be an array of shape (3,), got 0.4686"),
+        ("vehicle.name", 3, "'vehicle.name' must be a string, got 3"),
+        ("front", 1.0, "'front' must be a table, got 1.0"),
+    ],
+)
+def test_every_number_is_an_int_or_a_float(raw, path, value, message):
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        parameters_from_dict(_with(raw, path, value))
+
+
+def test_numbers_may_be_toml_integers(raw):
+    data = _with(raw, "chassis.com_m", [-1, 0, 0.2775])
+    assert load_parameters().chassis.com_m[1] == parameters_from_dict(data).chassis.com_m[1] == 0.0
+    assert parameters_from_dict(data).chassis.com_m[0] == -1.0
+
+
+# --------------------------------------------------------------------------------------
+# Unknown keys: named, with the closest known key
+# --------------------------------------------------------------------------------------
+def _renamed(raw: dict, path: str, new: str) -> dict:
+    data = copy.deepcopy(raw)
+    *parents, leaf = path.split(".")
+    node = data
+    for key in parents:
+        node = node[key]
+    node[new] = node.pop(leaf)
+    return data
+
+
+@pytest.mark.parametrize(
+    "path, new, message",
+    [
+        # the correct key is then missing: the misspelt one is reported, not the missing one
+        ("chassis.mass_kg", "mas_kg", "unknown key 'chassis.mas_kg' (did you mean 'chassis.mass_kg'?)"),
+        ("front.strut_top_m", "strut_top_mm", "unknown key 'front.strut_top_mm' (did you mean 'front.strut_top_m'?)"),
+        ("front.spring.stiffness_N_per_m", "stiffnes_N_per_m",
+         "unknown key 'front.spring.stiffnes_N_per_m' (did you mean 'front.spring.stiffness_N_per_m'?)"),
+        ("rear.toe_link_m", "toe_links_m", "unknown key 'rear.toe_links_m' (did you mean 'rear.toe_link_m'?)"),
+        ("tire", "tyre", "unknown key 'tyre' (did you mean 'tire'?)"),
+        ("tire.vertical_stiffness_N_per_m", "vertical_stiffness_kN_per_m",
+         "unknown key 'tire.vertical_stiffness_kN_per_m' (did you mean 'tire.vertical_stiffness_N_per_m'?)"),
+    ],
+)
+def test_unknown_key_is_named_with_the_closest_known_key(raw, path, new, message):
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        parameters_from_dict(_renamed(raw, path, new))
+
+
+def test_unknown_key_beside_the_right_one_is_named_with_it(raw):
+    with pytest.raises(ParameterError, match=re.escape(
+        "unknown key 'chassis.mass_g' (did you mean 'chassis.mass_kg'?)"
+    )):
+        parameters_from_dict(_with(raw, "chassis.mass_g", 1340000.0))
+
+
+def test_unknown_key_without_a_close_one_lists_the_known_keys(raw):
+    with pytest.raises(ParameterError, match=re.escape(
+        "unknown key 'chassis.colour' (wrong unit suffix or misspelt?); the keys of 'chassis' "
+        "are: mass_kg, com_m, inertia_kg_m2, p1_m"
+    )):
+        parameters_from_dict(_with(raw, "chassis.colour", "red"))
+
+
+def test_several_unknown_keys_are_named_together(raw):
+    data = _renamed(_renamed(raw, "rack.mass_kg", "mass_g"), "rack.travel_m", "travel_mm")
+    with pytest.raises(ParameterError, match=re.escape(
+        "unknown keys 'rack.mass_g' (did you mean 'rack.mass_kg'?), "
+        "'rack.travel_mm' (did you mean 'rack.travel_m'?)"
+    )):
+        parameters_from_dict(data)
+
+
+# --------------------------------------------------------------------------------------
+# Degenerate geometry: caught at load time, naming the hard points
+# --------------------------------------------------------------------------------------
+def _copy_point(table: str, key: str, source: str):
+    return lambda d: d[table].__setitem__(key, list(d[table][source]))
+
+
+def _rear_link(key: str, link):
+    return lambda d: d["rear"].__setitem__(key, [list(map(float, p)) for p in link])
+
+
+def _along(raw: dict, table: str, start: str, end: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    a, b = np.asarray(raw[table][start], float), np.asarray(raw[table][end], float)
+    return a, b, (b - a) / np.linalg.norm(b - a)
+
+
+def _collinear_rear_links(d):
+    # the upper rear link on the line of the upper front link, beyond its ends: same constraint
+    a, b = (np.asarray(p, float) for p in d["rear"]["upper_front_link_m"])
+    u = (b - a) / np.linalg.norm(b - a)
+    d["rear"]["upper_rear_link_m"] = [list(a - 0.05 * u), list(b + 0.05 * u)]
+
+
+def _tie_rod_on_the_lower_arm_line(d):
+    pivot, ball = (np.asarray(d["front"][k], float) for k in ("lower_arm_front_pivot_m", "ball_joint_m"))
+    u = (ball - pivot) / np.linalg.norm(ball - pivot)
+    d["front"]["tie_rod_inner_m"] = list(pivot + 0.1 * u)
+    d["front"]["tie_rod_outer_m"] = list(ball + 0.03 * u)
+
+
+def _rear_links_normal_to_x(d):
+    # every link in a plane x = const: the knuckle can slide along x, not rise
+    for key in ("upper_front_link_m", "upper_rear_link_m", "lower_link_m", "trailing_link_m", "toe_link_m"):
+        chassis_end, knuckle_end = d["rear"][key]
+        d["rear"][key] = [chassis_end, [chassis_end[0], *knuckle_end[1:]]]
+
+
+def _rear_spring_normal_to_travel(tilt: float):
+    """The spring's chassis end moved so that the spring line is normal to the knuckle
+    end's velocity in wheel travel (``tilt = 0``: its length does not change), or tilted by
+    ``tilt`` against that velocity (it lengthens as the wheel rises)."""
+    def change(d):
+        lower = np.asarray(d["rear"]["spring_lower_m"], float)
+        params = load_parameters()
+        h = 1e-6
+        v = (solve_corner(params.rear, h).point(lower) - solve_corner(params.rear, -h).point(lower)) / (2 * h)
+        v /= np.linalg.norm(v)
+        up = np.array([0.0, 0.0, 1.0])
+        normal = up - (up @ v) * v
+        direction = normal / np.linalg.norm(normal) - tilt * v
+        d["rear"]["spring_top_m"] = list(lower + 0.4 * direction / np.linalg.norm(direction))
+    return change
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        # coincident hard points of one corner (within 1 mm)
+        (_copy_point("front", "strut_top_m", "strut_lower_m"),
+         "'front.strut_top_m' and 'front.strut_lower_m' coincide (0.000 mm apart, at (-0.0051, 0.6415, "
+         "-0.0013)): the strut would have no axis and its spring no length"),
+        (_copy_point("front", "tie_rod_inner_m", "tie_rod_outer_m"),
+         "'front.tie_rod_inner_m' and 'front.tie_rod_outer_m' coincide (0.000 mm apart, at (-0.2, 0.5949, "
+         "-0.0013)): the tie rod would have zero length"),
+        (_copy_point("front", "ball_joint_m", "lower_arm_front_pivot_m"),
+         "'front.lower_arm_front_pivot_m' and 'front.ball_joint_m' coincide"),
+        (_copy_point("front", "ball_joint_m", "lower_arm_rear_pivot_m"),
+         "'front.lower_arm_rear_pivot_m' and 'front.ball_joint_m' coincide (0.000 mm apart, at (-0.0432, "
+         "0.3865, -0.1257)): the lower arm's rear link would have zero length"),
+        (_copy_point("front", "lower_arm_rear_pivot_m", "lower_arm_front_pivot_m"),
+         "'front.lower_arm_front_pivot_m' and 'front.lower_arm_rear_pivot_m' coincide (0.000 mm apart, at "
+         "(0.2705, 0.3575, -0.0597)): the lower arm would have no pivot axis"),
+        (lambda d: d["front"].__setitem__("ball_joint_m", [-0.0051, 0.6415, -0.0008]),
+         "'front.ball_joint_m' and 'front.strut_lower_m' coincide (0.500 mm apart"),
+        (_copy_point("rear", "spring_top_m", "spring_lower_m"),
+         "'rear.spring_top_m' and 'rear.spring_lower_m' coincide (0.000 mm apart, at (-2.729, 0.66, -0.05)): "
+         "the spring would have no length"),
+        (_rear_link("lower_link_m", [[-2.759, 0.3, -0.12], [-2.759, 0.3, -0.12]]),
+         "'rear.lower_link_m[0]' and 'rear.lower_link_m[1]' coincide (0.000 mm apart, at (-2.759, 0.3, -0.12)): "
+         "the link would have zero length"),
+        (_rear_link("upper_rear_link_m", [[-2.609, 0.42, 0.2], [-2.639, 0.68, 0.17]]),
+         "'rear.upper_front_link_m[0]' and 'rear.upper_rear_link_m[0]' coincide"),
+        # the spring's chassis end above its knuckle end
+        (lambda d: d["front"].update(strut_top_m=d["front"]["strut_lower_m"], strut_lower_m=d["front"]["strut_top_m"]),
+         "'front.strut_top_m' (z = -0.0013 m) must lie above 'front.strut_lower_m' (z = 0.4686 m)"),
+        (lambda d: d["rear"].__setitem__("spring_top_m", [-2.729, 0.60, -0.06]),
+         "'rear.spring_top_m' (z = -0.06 m) must lie above 'rear.spring_lower_m' (z = -0.05 m)"),
+        # the left wheel's spin axis points to the left
+        (lambda d: d["front"].__setitem__("spin_axis", [0.0, -1.0, 0.0]),
+         "'front.spin_axis' must point to the left (y > 0)"),
+        (lambda d: d["rear"].__setitem__("spin_axis", [1.0, 0.0, 0.0]),
+         "'rear.spin_axis' must point to the left (y > 0)"),
+        (_rear_link("lower_link_m", [[-2.759, 0.3, -0.12], [-2.729, -0.7, -0.12]]),
+         "'rear.lower_link_m[1]' must be a left-side point (y > 0)"),
+        # dependent constraints, no vertical travel, a spring that does not compress
+        (_collinear_rear_links,
+         "'rear': the constraints of 'rear.upper_front_link_m', 'rear.upper_rear_link_m' are linearly "
+         "dependent at design"),
+        (_tie_rod_on_the_lower_arm_line,
+         "'front': the constraints of 'front.lower_arm_front_pivot_m', 'front.ball_joint_m', "
+         "'front.tie_rod_inner_m', 'front.tie_rod_outer_m' are linearly dependent at design"),
+        (_rear_links_normal_to_x,
+         "'rear': the knuckle's one motion does not move the wheel centre 'rear.wheel_centre_m' up or down"),
+        (_rear_spring_normal_to_travel(0.0),
+         "'rear': the spring between 'rear.spring_top_m' and 'rear.spring_lower_m' must be compressed as "
+         "the wheel rises; its motion ratio -dL/dz is "),
+        (_rear_spring_normal_to_travel(0.05), "its motion ratio -dL/dz is -0.0"),
+        # wheel centres
+        (lambda d: d["rear"].__setitem__("wheel_centre_m", [-2.709, 0.7755, -0.4]),
+         "'rear.wheel_centre_m' is -0.0975 m above the road at design"),
+        (lambda d: d["rear"].__setitem__("wheel_centre_m", [-2.709, 0.7755, 0.03]),
+         "'rear.wheel_centre_m' is 0.3325 m above the road at design"),
+        (lambda d: d["front"].__setitem__("wheel_centre_m", [0.01, 0.7764, 0.0]),
+         "'front.wheel_centre_m' = (0.01, 0.7764, 0.0) must have x = 0 and z = 0"),
+    ],
+)
+def test_degenerate_geometry_is_named(raw, change, message):
+    data = copy.deepcopy(raw)
+    change(data)
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        parameters_from_dict(data)
+
+
+def test_a_little_off_degenerate_is_accepted(raw):
+    # 2 mm from the strut's lower point: distinct; the rear spring a little tilted: still compresses
+    data = _with(raw, "front.ball_joint_m", [-0.0051, 0.6415, 0.0007])
+    assert parameters_from_dict(data).front.ball_joint_m[2] == 0.0007
+    data = copy.deepcopy(raw)
+    _rear_spring_normal_to_travel(-0.05)(data)
+    assert parameters_from_dict(data).rear.spring_top_m != load_parameters().rear.spring_top_m

@@ -5,8 +5,18 @@ from the same :class:`VehicleParameters`. Hard points are given in the chassis-f
 design frame for the left side; :func:`mirror` gives the right side.
 
 Every key carries its unit in its name (``mass_kg``, ``stiffness_N_per_m``); a key that is
-missing, unknown (for instance a quantity given with another unit suffix), of the wrong
-shape or sign raises :class:`ParameterError` naming the key.
+missing, unknown (for instance a quantity given with another unit suffix; reported with
+the closest known key), of the wrong shape or sign raises :class:`ParameterError` naming
+the key. Every number, also each element of a vector, matrix or point pair, must be an
+int or a float: a bool or a string is rejected, naming the element (``chassis.com_m[0]``).
+
+Degenerate geometry is rejected at load time, naming the hard points, before either
+engine is built from it: two hard points of one corner within 1 mm of each other (a
+zero-length link, strut, tie rod or spring, a lower arm without a pivot axis), a spring
+whose chassis end is not above its knuckle end, a spin axis not pointing to the left, and
+a corner whose constraints are dependent at design, give the wheel centre no vertical
+travel, or leave the spring length unchanged by it (a Plücker-line check of the
+constraint Jacobian, :func:`_check_guidance`).
 """
 
 from __future__ import annotations
@@ -18,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from vehicle.toml_file import read_toml
+from vehicle.toml_file import check_keys, dotted, number, numeric_array, read_toml
 
 DEFAULT_PARAMETER_FILE = Path(__file__).parent / "data" / "passat.toml"
 
@@ -210,49 +220,87 @@ class VehicleParameters:
 # --------------------------------------------------------------------------------------
 # Loading and validation
 # --------------------------------------------------------------------------------------
-class _Table:
-    """A TOML table that tracks which keys were read, to reject unknown ones."""
+_ROOT_KEYS = ("vehicle", "chassis", "rack", "front", "rear", "tire")
+_VEHICLE_KEYS = (
+    "name", "wheelbase_m", "track_front_m", "track_rear_m", "overall_length_m",
+    "overall_width_m", "front_overhang_m", "ride_height_m", "gravity_m_per_s2",
+)
+_RIGID_BODY_KEYS = ("mass_kg", "com_m", "inertia_kg_m2")
+_CHASSIS_KEYS = (*_RIGID_BODY_KEYS, "p1_m")
+_RACK_KEYS = ("mass_kg", "inertia_kg_m2", "centre_m", "travel_m")
+_WHEEL_KEYS = ("mass_kg", "spin_inertia_kg_m2", "transverse_inertia_kg_m2")
+_SPRING_KEYS = ("stiffness_N_per_m", "preload_N", "damping_N_s_per_m")
+_ANTI_ROLL_BAR_KEYS = ("stiffness_N_per_m",)
+_CORNER_PART_KEYS = ("spin_axis", "knuckle", "wheel", "spring", "anti_roll_bar")
+_FRONT_POINTS = (
+    "wheel_centre_m", "lower_arm_front_pivot_m", "lower_arm_rear_pivot_m", "ball_joint_m",
+    "strut_top_m", "strut_lower_m", "tie_rod_inner_m", "tie_rod_outer_m",
+)
+_FRONT_KEYS = (*_FRONT_POINTS, *_CORNER_PART_KEYS)
+_REAR_LINKS = ("upper_front_link_m", "upper_rear_link_m", "lower_link_m", "trailing_link_m", "toe_link_m")
+_REAR_POINTS = ("wheel_centre_m", "spring_top_m", "spring_lower_m")
+_REAR_KEYS = (*_REAR_POINTS, *_REAR_LINKS, *_CORNER_PART_KEYS)
+_TIRE_KEYS = (
+    "unloaded_radius_m", "vertical_stiffness_N_per_m", "vertical_damping_N_s_per_m",
+    "longitudinal_stiffness_per_unit_load", "cornering_stiffness_per_unit_load_per_rad",
+    "friction_longitudinal", "friction_lateral", "rolling_resistance",
+    "slip_regularization_speed_m_per_s", "rolling_resistance_smoothing_m_per_s",
+)
 
-    def __init__(self, data: dict[str, Any], path: str) -> None:
+
+class _Table:
+    """A TOML table with a declared set of keys: unknown and missing ones are rejected.
+
+    The keys are checked when the table is opened (:func:`vehicle.toml_file.check_keys`):
+    an unknown key is reported by its own name, with the closest declared one, before
+    the key it was perhaps meant to be is reported missing. :meth:`finish` checks that
+    the loader read every declared key (a declared key it ignored would be a loader bug).
+    """
+
+    def __init__(self, data: dict[str, Any], path: str, keys: tuple[str, ...]) -> None:
+        check_keys(data, path, keys, ParameterError, required=keys)
         self._data = data
         self._path = path
+        self._keys = keys
         self._used: set[str] = set()
 
+    @property
+    def path(self) -> str:
+        """The table's dotted name."""
+        return self._path
+
     def key(self, name: str) -> str:
-        return f"{self._path}.{name}" if self._path else name
+        return dotted(self._path, name)
 
     def raw(self, name: str) -> Any:
-        if name not in self._data:
-            raise ParameterError(f"missing key '{self.key(name)}'")
+        if name not in self._keys:
+            raise KeyError(f"loader bug: '{self.key(name)}' is read but not declared")
         self._used.add(name)
         return self._data[name]
 
-    def table(self, name: str) -> _Table:
+    def table(self, name: str, keys: tuple[str, ...]) -> _Table:
         value = self.raw(name)
         if not isinstance(value, dict):
-            raise ParameterError(f"'{self.key(name)}' must be a table")
-        return _Table(value, self.key(name))
+            raise ParameterError(f"'{self.key(name)}' must be a table, got {value!r}")
+        return _Table(value, self.key(name), keys)
 
     def scalar(self, name: str, *, positive: bool = False, nonnegative: bool = False) -> float:
-        value = self.raw(name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParameterError(f"'{self.key(name)}' must be a number, got {value!r}")
-        value = float(value)
-        if not np.isfinite(value):
-            raise ParameterError(f"'{self.key(name)}' must be finite, got {value!r}")
+        value = number(self.raw(name), self.key(name), ParameterError)
         if positive and value <= 0.0:
             raise ParameterError(f"'{self.key(name)}' must be > 0, got {value!r}")
         if nonnegative and value < 0.0:
             raise ParameterError(f"'{self.key(name)}' must be >= 0, got {value!r}")
         return value
 
+    def array(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
+        return numeric_array(self.raw(name), shape, self.key(name), ParameterError)
+
     def vector3(self, name: str) -> Vector3:
-        value = self.raw(name)
-        arr = _as_array(value, (3,), self.key(name))
+        arr = self.array(name, (3,))
         return (float(arr[0]), float(arr[1]), float(arr[2]))
 
     def point_pair(self, name: str) -> tuple[Vector3, Vector3]:
-        arr = _as_array(self.raw(name), (2, 3), self.key(name))
+        arr = self.array(name, (2, 3))
         return (tuple(map(float, arr[0])), tuple(map(float, arr[1])))  # type: ignore[return-value]
 
     def unit_vector(self, name: str) -> Vector3:
@@ -263,7 +311,7 @@ class _Table:
         return v
 
     def inertia(self, name: str) -> Matrix3:
-        arr = _as_array(self.raw(name), (3, 3), self.key(name))
+        arr = self.array(name, (3, 3))
         if not np.allclose(arr, arr.T, rtol=0.0, atol=1e-12 * max(1.0, np.abs(arr).max())):
             raise ParameterError(f"'{self.key(name)}' must be symmetric, got {arr.tolist()}")
         eig = np.linalg.eigvalsh(arr)
@@ -286,26 +334,9 @@ class _Table:
         return value
 
     def finish(self) -> None:
-        unknown = sorted(set(self._data) - self._used)
-        if unknown:
-            names = ", ".join(f"'{self.key(u)}'" for u in unknown)
-            known = ", ".join(sorted(self._used))
-            raise ParameterError(
-                f"unknown key(s) {names} (wrong unit suffix or misspelt?); "
-                f"known keys here: {known}"
-            )
-
-
-def _as_array(value: Any, shape: tuple[int, ...], key: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"'{key}' must be numeric of shape {shape}, got {value!r}") from exc
-    if arr.shape != shape:
-        raise ParameterError(f"'{key}' must have shape {shape}, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ParameterError(f"'{key}' must be finite, got {value!r}")
-    return arr
+        unread = [k for k in self._keys if k not in self._used]
+        if unread:
+            raise KeyError(f"loader bug: declared keys never read: {[self.key(k) for k in unread]}")
 
 
 def _rigid_body(t: _Table) -> RigidBodyData:
@@ -350,6 +381,20 @@ def _anti_roll_bar(t: _Table) -> float:
     return k
 
 
+#: Two hard points of one corner closer than this are taken as the same point (m).
+_COINCIDENT_M = 1e-3
+#: Relative singular value below which a corner's constraints are taken as dependent.
+_DEPENDENT = 1e-6
+
+_FRONT_ROLES = {
+    ("lower_arm_front_pivot_m", "ball_joint_m"): "the lower arm's front link would have zero length",
+    ("lower_arm_rear_pivot_m", "ball_joint_m"): "the lower arm's rear link would have zero length",
+    ("lower_arm_front_pivot_m", "lower_arm_rear_pivot_m"): "the lower arm would have no pivot axis",
+    ("strut_top_m", "strut_lower_m"): "the strut would have no axis and its spring no length",
+    ("tie_rod_inner_m", "tie_rod_outer_m"): "the tie rod would have zero length",
+}
+
+
 def _check_left(key: str, point: Vector3) -> None:
     if point[1] <= 0.0:
         raise ParameterError(f"'{key}' must be a left-side point (y > 0), got {point!r}")
@@ -362,44 +407,167 @@ def _left_points(t: _Table, names: tuple[str, ...]) -> dict[str, Vector3]:
     return points
 
 
+def _check_distinct(path: str, points: dict[str, Vector3], roles: dict[tuple[str, str], str]) -> None:
+    """No two hard points of a corner within :data:`_COINCIDENT_M` of each other."""
+    names = list(points)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            gap = float(np.linalg.norm(np.subtract(points[a], points[b])))
+            if gap < _COINCIDENT_M:
+                role = roles.get((a, b)) or roles.get((b, a)) or (
+                    "two distinct hard points of the corner may not coincide"
+                )
+                raise ParameterError(
+                    f"'{dotted(path, a)}' and '{dotted(path, b)}' coincide ({gap * 1e3:.3f} mm "
+                    f"apart, at {points[a]!r}): {role}"
+                )
+
+
+def _check_above(path: str, top: str, lower: str, points: dict[str, Vector3]) -> None:
+    """The spring's chassis end above its knuckle end (else it extends as the wheel rises)."""
+    if points[top][2] <= points[lower][2]:
+        raise ParameterError(
+            f"'{dotted(path, top)}' (z = {points[top][2]} m) must lie above "
+            f"'{dotted(path, lower)}' (z = {points[lower][2]} m): the spring's chassis end "
+            f"above its knuckle end"
+        )
+
+
+def _line(point: np.ndarray, direction: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Plücker coordinates ``((a - c) x u, u)`` of the line through ``a`` along ``u``.
+
+    For a knuckle twist ``(omega, v)`` (``v``: the velocity of the reference point
+    ``c``), ``line @ twist = u . (v + omega x (a - c))`` is the rate of a distance
+    constraint along the line at ``a``: one row of the corner's constraint Jacobian.
+    """
+    u = np.asarray(direction, dtype=float)
+    u = u / np.linalg.norm(u)
+    return np.concatenate([np.cross(np.asarray(point, dtype=float) - reference, u), u])
+
+
+def _check_guidance(
+    path: str,
+    constraints: list[tuple[tuple[str, ...], np.ndarray]],
+    centre: Vector3,
+    spring: tuple[str, str],
+    points: dict[str, Vector3],
+) -> None:
+    """The corner's constraints (with the chassis and rack held) leave its knuckle one
+    motion, which lifts the wheel centre and compresses the spring.
+
+    Both engines need it: dependent constraints are redundant ones and give the knuckle a
+    second degree of freedom (Exudyn counts more DOF; the in-house model's matrix R finds
+    more DOF than independent coordinates), and the spring length ``d`` is the corner's
+    independent coordinate of the in-house model.
+
+    Parameters
+    ----------
+    path
+        The corner's table.
+    constraints
+        ``(keys, row)`` of each constraint at design, rows from :func:`_line` about ``centre``.
+    centre
+        The wheel centre.
+    spring
+        Keys of the spring's chassis and knuckle ends in ``points``.
+    points
+        The corner's hard points.
+    """
+    c = np.asarray(centre, dtype=float)
+    jacobian = np.array([row for _, row in constraints])
+    left, singular, right = np.linalg.svd(jacobian)
+    if singular[-1] < _DEPENDENT * singular[0]:
+        weights = np.abs(left[:, -1])
+        involved: list[str] = []
+        for (keys, _), w in zip(constraints, weights):
+            if w > 0.1 * weights.max():
+                involved += [dotted(path, k) for k in keys if dotted(path, k) not in involved]
+        names = ", ".join(f"'{k}'" for k in involved)
+        raise ParameterError(
+            f"'{path}': the constraints of {names} are linearly dependent at design (a "
+            f"redundant constraint, and a second degree of freedom of the knuckle)"
+        )
+    twist = right[-1]               # the one motion: (omega, velocity of the wheel centre)
+    lift = twist[5]
+    if abs(lift) < _DEPENDENT:
+        raise ParameterError(
+            f"'{path}': the knuckle's one motion does not move the wheel centre "
+            f"'{dotted(path, 'wheel_centre_m')}' up or down: no suspension travel"
+        )
+    top, lower = (np.asarray(points[k], dtype=float) for k in spring)
+    # -dL/dz: spring compression per wheel lift (the spring's line rate is -dL/dt)
+    ratio = float(_line(lower, top - lower, c) @ twist / lift)
+    if ratio < _DEPENDENT:
+        raise ParameterError(
+            f"'{path}': the spring between '{dotted(path, spring[0])}' and "
+            f"'{dotted(path, spring[1])}' must be compressed as the wheel rises; its motion "
+            f"ratio -dL/dz is {ratio:.3g}"
+        )
+
+
 def _corner_parts(t: _Table) -> dict[str, Any]:
     """Entries every corner has: spin axis, knuckle, wheel, spring, anti-roll bar."""
+    axis = t.unit_vector("spin_axis")
+    if axis[1] <= 0.0:
+        raise ParameterError(
+            f"'{t.key('spin_axis')}' must point to the left (y > 0), as the left wheel's "
+            f"axis, got {axis!r}"
+        )
     return {
-        "spin_axis": t.unit_vector("spin_axis"),
-        "knuckle": _rigid_body(t.table("knuckle")),
-        "wheel": _wheel(t.table("wheel")),
-        "spring": _spring(t.table("spring")),
-        "anti_roll_bar_N_per_m": _anti_roll_bar(t.table("anti_roll_bar")),
+        "spin_axis": axis,
+        "knuckle": _rigid_body(t.table("knuckle", _RIGID_BODY_KEYS)),
+        "wheel": _wheel(t.table("wheel", _WHEEL_KEYS)),
+        "spring": _spring(t.table("spring", _SPRING_KEYS)),
+        "anti_roll_bar_N_per_m": _anti_roll_bar(t.table("anti_roll_bar", _ANTI_ROLL_BAR_KEYS)),
     }
 
 
 def _front(t: _Table) -> McPhersonData:
-    points = _left_points(t, (
-        "wheel_centre_m", "lower_arm_front_pivot_m", "lower_arm_rear_pivot_m", "ball_joint_m",
-        "strut_top_m", "strut_lower_m", "tie_rod_inner_m", "tie_rod_outer_m",
-    ))
+    points = _left_points(t, _FRONT_POINTS)
+    path = t.path
+    _check_distinct(path, points, _FRONT_ROLES)
+    _check_above(path, "strut_top_m", "strut_lower_m", points)
+    p = {name: np.asarray(v) for name, v in points.items()}
+    c = p["wheel_centre_m"]
+    axis = p["strut_top_m"] - p["strut_lower_m"]
+    axis /= np.linalg.norm(axis)
+    normal = np.cross(axis, [1.0, 0.0, 0.0])     # strut axis not along x: it rises (above)
+    normal /= np.linalg.norm(normal)
+    strut = ("strut_top_m", "strut_lower_m")
+    _check_guidance(path, [
+        (("lower_arm_front_pivot_m", "ball_joint_m"),
+         _line(p["ball_joint_m"], p["ball_joint_m"] - p["lower_arm_front_pivot_m"], c)),
+        (("lower_arm_rear_pivot_m", "ball_joint_m"),
+         _line(p["ball_joint_m"], p["ball_joint_m"] - p["lower_arm_rear_pivot_m"], c)),
+        # the top mount on the strut axis: two lines through it normal to the axis
+        (strut, _line(p["strut_top_m"], normal, c)),
+        (strut, _line(p["strut_top_m"], np.cross(axis, normal), c)),
+        (("tie_rod_inner_m", "tie_rod_outer_m"),
+         _line(p["tie_rod_outer_m"], p["tie_rod_outer_m"] - p["tie_rod_inner_m"], c)),
+    ], points["wheel_centre_m"], strut, points)
     data = McPhersonData(**points, **_corner_parts(t))
     t.finish()
     return data
 
 
 def _rear(t: _Table) -> MultiLinkData:
-    pairs = {
-        name: t.point_pair(name)
-        for name in (
-            "upper_front_link_m",
-            "upper_rear_link_m",
-            "lower_link_m",
-            "trailing_link_m",
-            "toe_link_m",
-        )
-    }
+    pairs = {name: t.point_pair(name) for name in _REAR_LINKS}
+    points = _left_points(t, _REAR_POINTS)
+    path = t.path
+    hard_points = dict(points)
+    roles = {("spring_top_m", "spring_lower_m"): "the spring would have no length"}
     for name, (a, b) in pairs.items():
-        _check_left(t.key(name), a)
-        _check_left(t.key(name), b)
-        if np.linalg.norm(np.subtract(a, b)) < 1e-3:
-            raise ParameterError(f"'{t.key(name)}' has coincident end points {a!r}")
-    points = _left_points(t, ("wheel_centre_m", "spring_top_m", "spring_lower_m"))
+        chassis_end, knuckle_end = f"{name}[0]", f"{name}[1]"
+        _check_left(t.key(chassis_end), a)
+        _check_left(t.key(knuckle_end), b)
+        hard_points[chassis_end], hard_points[knuckle_end] = a, b
+        roles[(chassis_end, knuckle_end)] = "the link would have zero length"
+    _check_distinct(path, hard_points, roles)
+    _check_above(path, "spring_top_m", "spring_lower_m", points)
+    c = np.asarray(points["wheel_centre_m"])
+    _check_guidance(path, [
+        ((name,), _line(np.asarray(b), np.subtract(b, a), c)) for name, (a, b) in pairs.items()
+    ], points["wheel_centre_m"], ("spring_top_m", "spring_lower_m"), points)
     data = MultiLinkData(**pairs, **points, **_corner_parts(t))
     t.finish()
     return data
@@ -432,9 +600,11 @@ def _tire(t: _Table) -> TireData:
 
 def parameters_from_dict(data: dict[str, Any], source: str = "") -> VehicleParameters:
     """Validate a parsed parameter file and build :class:`VehicleParameters`."""
-    root = _Table(data, "")
-    veh = root.table("vehicle")
-    chassis_t = root.table("chassis")
+    if not isinstance(data, dict):
+        raise ParameterError(f"a parameter file must be a table of tables, got {data!r}")
+    root = _Table(data, "", _ROOT_KEYS)
+    veh = root.table("vehicle", _VEHICLE_KEYS)
+    chassis_t = root.table("chassis", _CHASSIS_KEYS)
     chassis = RigidBodyData(
         mass_kg=chassis_t.scalar("mass_kg", positive=True),
         com_m=chassis_t.vector3("com_m"),
@@ -442,7 +612,7 @@ def parameters_from_dict(data: dict[str, Any], source: str = "") -> VehicleParam
     )
     p1 = chassis_t.vector3("p1_m")
     chassis_t.finish()
-    rack_t = root.table("rack")
+    rack_t = root.table("rack", _RACK_KEYS)
     rack = RackData(
         mass_kg=rack_t.scalar("mass_kg", positive=True),
         inertia_kg_m2=rack_t.inertia("inertia_kg_m2"),
@@ -463,9 +633,9 @@ def parameters_from_dict(data: dict[str, Any], source: str = "") -> VehicleParam
         chassis=chassis,
         p1_m=p1,
         rack=rack,
-        front=_front(root.table("front")),
-        rear=_rear(root.table("rear")),
-        tire=_tire(root.table("tire")),
+        front=_front(root.table("front", _FRONT_KEYS)),
+        rear=_rear(root.table("rear", _REAR_KEYS)),
+        tire=_tire(root.table("tire", _TIRE_KEYS)),
         source=source,
     )
     veh.finish()
@@ -486,9 +656,23 @@ def _check_consistency(p: VehicleParameters) -> None:
             raise ParameterError(
                 f"'{key}' = {got:.4f} m disagrees with vehicle data {expected:.4f} m"
             )
+    front = p.front.wheel_centre_m
+    if abs(front[0]) > 1e-3 or abs(front[2]) > 1e-3:
+        raise ParameterError(
+            f"'front.wheel_centre_m' = {front!r} must have x = 0 and z = 0: the design "
+            f"frame's origin is midway between the front wheel centres"
+        )
     if not 0.0 < p.tire.unloaded_radius_m - p.ride_height_m < 0.05:
         raise ParameterError(
             f"'vehicle.ride_height_m' = {p.ride_height_m} must be a little below "
+            f"'tire.unloaded_radius_m' = {p.tire.unloaded_radius_m}"
+        )
+    # the rear wheel centre above the road, its tire loaded a little, as the front's
+    rear_height = p.ride_height_m + p.rear.wheel_centre_m[2]
+    if not 0.0 < p.tire.unloaded_radius_m - rear_height < 0.05:
+        raise ParameterError(
+            f"'rear.wheel_centre_m' is {rear_height:.4f} m above the road at design "
+            f"('vehicle.ride_height_m' + its z): it must be a little below "
             f"'tire.unloaded_radius_m' = {p.tire.unloaded_radius_m}"
         )
     if abs(p.rack.centre_m[1]) > 1e-12:
