@@ -17,6 +17,12 @@ A maneuver file is TOML::
     knots = [[0.0, 0.0], [0.5, 650.0], ...]
     [course]            # optional: where the ISO 3888-1 course starts (vehicle/iso_course.py)
     start_x_m = 150.0
+
+Validation raises :class:`ManeuverError` naming the key: an unknown key with the closest
+known one (``unknown key 't_end' (did you mean 't_end_s'?)``), a missing key, a ``name``
+that is not a string, and every number (``t_end_s``, ``course.start_x_m``, each knot
+time and value) that is not an int or a float, element by element
+(``'rack_m.knots[3][1]' must be a number, got True``): a bool or a string is none.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
-from vehicle.toml_file import read_toml
+from vehicle.toml_file import check_keys, number, numeric_array, read_toml
 
 DEFAULT_MANEUVER_FILE = Path(__file__).parent / "data" / "maneuver_iso3888.toml"
 
@@ -59,23 +65,21 @@ class SmoothProfile:
 
     @classmethod
     def from_knots(cls, knots: Any, name: str) -> SmoothProfile:
-        """Validate ``[[t, u], ...]`` and build the profile."""
-        try:
-            arr = np.asarray(knots, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ManeuverError(f"'{name}.knots' must be a list of [t, value] pairs") from exc
-        if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 1:
-            raise ManeuverError(
-                f"'{name}.knots' must be a list of [t, value] pairs, got shape {arr.shape}"
-            )
-        if not np.all(np.isfinite(arr)):
-            bad = arr[~np.all(np.isfinite(arr), axis=1)][0].tolist()
-            raise ManeuverError(f"'{name}.knots' has a non-finite knot {bad}")
+        """Validate ``[[t, u], ...]`` and build the profile.
+
+        Every time and value must be an int or a float (no bool, no string), and finite.
+
+        Raises
+        ------
+        ManeuverError
+            Naming the knot, e.g. ``'rack_m.knots[3][1]' must be a number, got True``.
+        """
+        arr = numeric_array(knots, (None, 2), f"{name}.knots", ManeuverError, "a list of [t, value] pairs")
         dt = np.diff(arr[:, 0])
         if np.any(dt <= 0.0):
             i = int(np.argmax(dt <= 0.0))
             raise ManeuverError(
-                f"'{name}.knots' times must increase strictly: knot {i + 1} at "
+                f"'{name}.knots' times must increase strictly: '{name}.knots[{i + 1}]' at "
                 f"t = {arr[i + 1, 0]} s follows t = {arr[i, 0]} s"
             )
         if arr.shape[0] == 1:
@@ -165,37 +169,51 @@ class Maneuver:
             )
 
 
+_KEYS = ("name", "t_end_s", "rack_m", "rear_torque_N_m", "course")
+_REQUIRED = ("name", "t_end_s", "rack_m", "rear_torque_N_m")
+_PROFILE_KEYS = ("knots",)
+_COURSE_KEYS = ("start_x_m",)
+
+
+def _table(data: dict[str, Any], name: str, keys: tuple[str, ...]) -> dict[str, Any]:
+    table = data[name]
+    if not isinstance(table, dict):
+        raise ManeuverError(f"'{name}' must be a table with the key(s) {', '.join(keys)}, got {table!r}")
+    check_keys(table, name, keys, ManeuverError, required=keys)
+    return table
+
+
 def maneuver_from_dict(data: dict[str, Any], source: str = "") -> Maneuver:
-    """Validate a parsed maneuver file."""
-    known = {"name", "t_end_s", "rack_m", "rear_torque_N_m", "course"}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ManeuverError(f"unknown key(s) {unknown} in maneuver; known: {sorted(known)}")
-    for key in ("name", "t_end_s", "rack_m", "rear_torque_N_m"):
-        if key not in data:
-            raise ManeuverError(f"missing key '{key}' in maneuver")
-    t_end = data["t_end_s"]
-    if isinstance(t_end, bool) or not isinstance(t_end, (int, float)) or not np.isfinite(t_end) or t_end <= 0:
+    """Validate a parsed maneuver file.
+
+    Raises
+    ------
+    ManeuverError
+        Naming the key: an unknown one (with the closest known key), a missing one, a
+        ``name`` that is not a string, a number that is not an int or a float (a bool or a
+        string is none), a bad knot.
+    """
+    if not isinstance(data, dict):
+        raise ManeuverError(f"a maneuver must be a table, got {data!r}")
+    check_keys(data, "", _KEYS, ManeuverError, required=_REQUIRED)
+    name = data["name"]
+    if not isinstance(name, str):
+        raise ManeuverError(f"'name' must be a string, got {name!r}")
+    t_end = number(data["t_end_s"], "t_end_s", ManeuverError)
+    if t_end <= 0.0:
         raise ManeuverError(f"'t_end_s' must be a positive number, got {t_end!r}")
     profiles = {}
     for key in ("rack_m", "rear_torque_N_m"):
-        table = data[key]
-        if not isinstance(table, dict) or set(table) != {"knots"}:
-            raise ManeuverError(f"'{key}' must be a table with exactly the key 'knots'")
+        table = _table(data, key, _PROFILE_KEYS)
         profiles[key] = SmoothProfile.from_knots(table["knots"], key)
         if profiles[key].times[0] > 0.0 and profiles[key].values[0] != 0.0:
             raise ManeuverError(f"'{key}.knots' must start at t = 0 or with value 0")
     start = None
     if "course" in data:
-        course = data["course"]
-        if not isinstance(course, dict) or set(course) != {"start_x_m"}:
-            raise ManeuverError("'course' must be a table with exactly the key 'start_x_m'")
-        start = float(course["start_x_m"])
-        if not np.isfinite(start):
-            raise ManeuverError(f"'course.start_x_m' must be finite, got {start!r}")
+        start = number(_table(data, "course", _COURSE_KEYS)["start_x_m"], "course.start_x_m", ManeuverError)
     return Maneuver(
-        name=str(data["name"]),
-        t_end_s=float(t_end),
+        name=name,
+        t_end_s=t_end,
         rack_m=profiles["rack_m"],
         rear_torque_N_m=profiles["rear_torque_N_m"],
         course_start_x_m=start,

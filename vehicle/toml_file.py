@@ -149,7 +149,7 @@ def numeric_array(
             raise fail(label, f"got {node!r}", f"is {node!r}")
         n = shape[depth]
         if (n is None and not node) or (n is not None and len(node) != n):
-            entries = f"{len(node)} entries: {list(node)!r}"
+            entries = f"{len(node)} {'entry' if len(node) == 1 else 'entries'}: {list(node)!r}"
             raise fail(label, f"got {entries}", f"has {entries}")
         return [walk(item, depth + 1, f"{label}[{i}]") for i, item in enumerate(node)]
 
