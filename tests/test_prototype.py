@@ -1,6 +1,7 @@
 """The Exudyn prototype: DOF count, statics, bounce, straight-line acceleration, turning."""
 
 import dataclasses
+import tomllib
 
 import exudyn as exu
 import numpy as np
@@ -8,7 +9,7 @@ import pytest
 
 from vehicle.corner_kinematics import solve_corner, wheel_rate
 from vehicle.maneuver import maneuver_from_dict
-from vehicle.parameters import load_parameters
+from vehicle.parameters import DEFAULT_PARAMETER_FILE, ParameterError, load_parameters, parameters_from_dict
 from vehicle.prototype import Prototype
 
 PARAMS = load_parameters()
@@ -151,4 +152,33 @@ def test_steady_turn_yaw_rate_has_the_sign_and_size_of_the_steering():
     yaw_rate = run.chassis_angular_velocity[-1, 2]
     kinematic = run.speed[-1] * delta / PARAMS.wheelbase_m
     assert np.sign(yaw_rate) == np.sign(kinematic) == -1.0
-    assert abs(yaw_rate) == pytest.approx(abs(kinematic), rel=0.25)
+    # Measured: yaw_rate / kinematic = 0.998 at t = 4 s, the same to 1e-8 with dt = 0.5 ms.
+    # v delta / L is what this car should turn at: the file's cornering stiffness is
+    # proportional to load on all four tires, so the linear bicycle model's understeer
+    # gradient is zero, and the lateral acceleration (0.09 m/s^2) is far too small for load
+    # transfer or saturation to matter. Over the last second the ratio wanders between
+    # 0.9975 and 1.0007 (the yaw transient of the torque drop at 2-2.5 s). 0.5 % is twice
+    # that wander and would catch a steer angle taken from one front wheel only (ratio 1.0056
+    # or 0.9906: the Ackermann difference) or a wheelbase or speed off by 1 %; 25 % (before)
+    # would have passed a steering ratio off by a fifth.
+    assert abs(yaw_rate) == pytest.approx(abs(kinematic), rel=5e-3)
+
+
+def test_dependent_links_the_loader_rejects_would_give_exudyn_two_more_dof():
+    """The loader's dependent-constraint check catches what Exudyn would build wrong.
+
+    The upper rear link laid on the line of the upper front link (beyond its ends, so no
+    two hard points coincide) repeats its constraint: Exudyn counts 2 redundant
+    constraints and 16 degrees of freedom (both rear corners get a second one) and builds
+    it without complaint; the loader names the two links.
+    """
+    a, b = (np.asarray(p) for p in PARAMS.rear.upper_front_link_m)
+    u = (b - a) / np.linalg.norm(b - a)
+    link = (tuple(a - 0.05 * u), tuple(b + 0.05 * u))
+    bad = dataclasses.replace(PARAMS, rear=dataclasses.replace(PARAMS.rear, upper_rear_link_m=link))
+    dof = Prototype(bad, maneuver()).degrees_of_freedom()
+    assert dof["dof"] == 16 and dof["redundant_constraints"] == 2
+    data = tomllib.loads(DEFAULT_PARAMETER_FILE.read_text())
+    data["rear"]["upper_rear_link_m"] = [list(map(float, p)) for p in link]
+    with pytest.raises(ParameterError, match="'rear.upper_front_link_m', 'rear.upper_rear_link_m' are linearly dependent"):
+        parameters_from_dict(data)
