@@ -180,5 +180,6 @@ def test_dependent_links_the_loader_rejects_would_give_exudyn_two_more_dof():
     assert dof["dof"] == 16 and dof["redundant_constraints"] == 2
     data = tomllib.loads(DEFAULT_PARAMETER_FILE.read_text())
     data["rear"]["upper_rear_link_m"] = [list(map(float, p)) for p in link]
-    with pytest.raises(ParameterError, match="'rear.upper_front_link_m', 'rear.upper_rear_link_m' are linearly dependent"):
+    named = "'rear.upper_front_link_m', 'rear.upper_rear_link_m' are linearly dependent"
+    with pytest.raises(ParameterError, match=named):
         parameters_from_dict(data)

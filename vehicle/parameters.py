@@ -408,7 +408,20 @@ def _left_points(t: _Table, names: tuple[str, ...]) -> dict[str, Vector3]:
 
 
 def _check_distinct(path: str, points: dict[str, Vector3], roles: dict[tuple[str, str], str]) -> None:
-    """No two hard points of a corner within :data:`_COINCIDENT_M` of each other."""
+    """No two hard points of a corner within :data:`_COINCIDENT_M` of each other.
+
+    Parameters
+    ----------
+    path
+        The corner's table.
+    points
+        The corner's hard points by key (a rear link's ends as ``name[0]``, ``name[1]``).
+    roles
+        What a coincident pair would break, for the pairs that have a name; the others
+        are distinct features of the corner, so a coincidence is a slip of the file.
+        For the rear this includes ends shared by two links (an A-arm written as two
+        links sharing a ball joint): the five-link layout has none.
+    """
     names = list(points)
     for i, a in enumerate(names):
         for b in names[i + 1:]:
@@ -458,7 +471,10 @@ def _check_guidance(
     Both engines need it: dependent constraints are redundant ones and give the knuckle a
     second degree of freedom (Exudyn counts more DOF; the in-house model's matrix R finds
     more DOF than independent coordinates), and the spring length ``d`` is the corner's
-    independent coordinate of the in-house model.
+    independent coordinate of the in-house model. A corner without vertical travel, or
+    whose spring the travel does not compress, cannot carry the car: both engines build
+    it, and their static solvers then fail (a singular matrix; Exudyn's static solver
+    reports failure).
 
     Parameters
     ----------
