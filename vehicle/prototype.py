@@ -30,13 +30,25 @@ shared sub-expression, and the tire law shares many.
 Time-only inputs (rack displacement, torque) are set once per step in a pre-step user
 function at the step's end time, which is exact for the implicit integrator.
 The 14 dynamic degrees of freedom are those of the paper; the rack's is driven.
+
+Ctrl-C during a solve: Exudyn catches a ``KeyboardInterrupt`` raised inside a Python user
+function (Python raises it in whichever callback runs when SIGINT arrives: tire, drive,
+anti-roll bar, pre-step) and turns it into a failed solve, a ``RuntimeError`` "Error in
+Python USER FUNCTION ...: KeyboardInterrupt", after printing "DYNAMIC SOLVER FAILED" (the
+studies exited with code 2 and a solver error). So while Exudyn solves
+(:func:`_interrupt_after_solve`), SIGINT only sets a flag; the pre-step function returns
+False on it, which makes Exudyn stop after the current step, and the ``KeyboardInterrupt``
+is raised once the solver has returned.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import exudyn as exu
@@ -80,6 +92,37 @@ def _column_y(rotation, sin: Callable, cos: Callable) -> tuple:
     s1, c1 = sin(rotation[1]), cos(rotation[1])
     s2, c2 = sin(rotation[2]), cos(rotation[2])
     return (-c1 * s2, c0 * c2 - s0 * s1 * s2, s0 * c2 + c0 * s1 * s2)
+
+
+@dataclass
+class _StopRequest:
+    """Set by SIGINT during a solve (see :func:`_interrupt_after_solve`)."""
+
+    requested: bool = False
+
+
+@contextlib.contextmanager
+def _interrupt_after_solve(stop: _StopRequest) -> Iterator[None]:
+    """Defer Ctrl-C to the end of the block: SIGINT sets ``stop.requested``, and on leaving
+    the block a ``KeyboardInterrupt`` is raised if it came (it supersedes an error of the
+    stopped solve). Python's default SIGINT handler only: another handler, or a block run
+    outside the main thread, is left as it is."""
+    stop.requested = False
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield
+        return
+
+    def on_sigint(signum: int, frame) -> None:
+        stop.requested = True
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if stop.requested:
+            raise KeyboardInterrupt    # the interrupt wins over an error of the stopped solve
 
 
 @dataclass
@@ -137,6 +180,7 @@ class Prototype:
         self.mbs = self.system_container.AddSystem()
         self._corners: list[_Corner] = []
         self._static_phase = False
+        self._stop = _StopRequest()
         self.static_lock_force_N = float("nan")
         self.commanded_rack: list[tuple[float, float]] = []
         self._sensors: dict[str, int] = {}
@@ -399,6 +443,7 @@ class Prototype:
         """Set the time-only inputs at the end time ``t`` of the step being solved.
 
         The static solver calls it too, with its load-step "time": it gets t = 0 inputs.
+        Returns False (Exudyn stops after this step) once Ctrl-C has been pressed.
         """
         if self._static_phase:
             t = 0.0
@@ -409,7 +454,7 @@ class Prototype:
             self.commanded_rack.append((t, rack))
         mbs.SetObjectParameter(self.rack_driver, "offset", rack)
         self._drive_torque.value = self.maneuver.torque(t)
-        return True
+        return not self._stop.requested
 
     def _build_sensors(self) -> None:
         mbs, s = self.mbs, self._sensors
@@ -521,7 +566,8 @@ class Prototype:
         ss.staticSolver.adaptiveStep = False
         ss.staticSolver.verboseMode = 0
         try:
-            ok = self.mbs.SolveStatic(ss)
+            with _interrupt_after_solve(self._stop):
+                ok = self.mbs.SolveStatic(ss)
         except exu.exudynCPP.SolverError as exc:  # type: ignore[attr-defined]
             raise SimulationError(f"static equilibrium: Exudyn's static solver failed: {exc}") from exc
         finally:
@@ -546,6 +592,8 @@ class Prototype:
         ------
         SimulationError
             With the simulated time, if Newton fails or the state stops being finite.
+        KeyboardInterrupt
+            After the step that was being solved when Ctrl-C came.
         """
         t_end = self.maneuver.t_end_s if t_end is None else float(t_end)
         if not (np.isfinite(t_end) and t_end >= self.dt):
@@ -556,7 +604,8 @@ class Prototype:
         cpu0 = time.process_time()
         wall0 = time.perf_counter()
         try:
-            ok = self.mbs.SolveDynamic(ss, solverType=exu.DynamicSolverType.GeneralizedAlpha)
+            with _interrupt_after_solve(self._stop):
+                ok = self.mbs.SolveDynamic(ss, solverType=exu.DynamicSolverType.GeneralizedAlpha)
         except RuntimeError as exc:  # Exudyn raises on a failed Newton with some settings
             t_fail = self.mbs.systemData.GetTime()
             raise SimulationError(f"Exudyn failed at t = {t_fail:.4f} s: {exc}") from exc
