@@ -15,7 +15,9 @@ its median, 90th and 99th percentiles and maximum, the share of updates that mis
 
 Writes ``--out`` (default ``results/benchmark/``): ``summary.json``, ``table.md``,
 ``latency.png`` and ``profile_model.txt``, ``profile_observer.txt``, with the command,
-revision and date.
+revision and date. ``--out`` must be a new or empty folder, or one this study wrote
+(:mod:`studies.outputs`; the default folder of the repository may be adopted while it
+holds only files of these names); it is checked before the runs.
 """
 
 from __future__ import annotations
@@ -36,14 +38,18 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from observer.simulate import car_observer, simulate_model, simulate_observer
-from studies.cli import run_main
-from studies.provenance import atomic_output, provenance, write_json
+from studies.cli import positive_float, positive_int, run_main
+from studies.outputs import check_output_folder, study_output
+from studies.provenance import provenance, write_json
 from vehicle.maneuver import load_maneuver
 from vehicle.parameters import MODEL_EXTRA_MASS_KG, load_parameters
 from vehicle.prototype import Prototype
 from vehicle.run import VehicleRun
 
+STUDY = "studies.benchmark"
 DEFAULT_OUT = Path("results/benchmark")
+#: every file the study may write into ``--out``
+OUTPUTS = ("summary.json", "table.md", "profile_model.txt", "profile_observer.txt", "latency.png")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -52,13 +58,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--params", type=Path, default=None)
     ap.add_argument("--maneuver", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    ap.add_argument("--t-end", type=float, default=None, help="end time, s (default: the maneuver's)")
-    ap.add_argument("--dt", type=float, default=1e-3)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--profile-t-end", type=float, default=2.0)
-    ap.add_argument("--formulation-t-end", type=float, default=1.0,
+    ap.add_argument("--t-end", type=positive_float, default=None, help="end time, s (default: the maneuver's)")
+    ap.add_argument("--dt", type=positive_float, default=1e-3, help="fixed time step, s (default 0.001)")
+    ap.add_argument("--repeats", type=positive_int, default=3, help="runs of each engine, side by side (default 3)")
+    ap.add_argument("--profile-t-end", type=positive_float, default=2.0, help="horizon of the profiles, s")
+    ap.add_argument("--formulation-t-end", type=positive_float, default=1.0,
                     help="horizon of the n_i against 2 n_i observer comparison, s")
-    ap.add_argument("--latency-t-end", type=float, default=5.0,
+    ap.add_argument("--latency-t-end", type=positive_float, default=5.0,
                     help="horizon of the per-update latency measurement, s")
     return ap.parse_args(argv)
 
@@ -126,7 +132,8 @@ def _latency_figure(latency: dict, path: Path) -> None:
 
 
 def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
-    prov = provenance("studies.benchmark", argv)  # the code as it is when the run starts
+    check_output_folder(args.out, STUDY, OUTPUTS)
+    prov = provenance(STUDY, argv)  # the code as it is when the run starts
     if args.repeats < 1:
         raise ValueError(f"--repeats = {args.repeats} must be at least 1")
     params = load_parameters(args.params)
@@ -214,7 +221,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     profile_model = _profile(lambda: simulate_model(params, maneuver, args.dt, args.profile_t_end))
     short = Prototype(params, maneuver, args.dt).simulate(args.profile_t_end)
     profile_observer = _profile(lambda: simulate_observer(model_params, maneuver, short))
-    with atomic_output(args.out) as tmp:
+    with study_output(args.out, STUDY, OUTPUTS) as tmp:
         write_json(tmp / "summary.json", summary)
         (tmp / "table.md").write_text(f"<!-- {summary['provenance']['command']} @ "
                                       f"{summary['provenance']['git_revision']} -->\n" + table)
@@ -231,7 +238,7 @@ def report(summary: dict, args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main("studies.benchmark", argv, parse_args, run_study, report)
+    return run_main(STUDY, argv, parse_args, run_study, report)
 
 
 if __name__ == "__main__":

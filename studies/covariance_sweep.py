@@ -7,8 +7,14 @@ seconds of the maneuver, twice per scale: with the prototype's noise-free sensor
 gap: RMS error over the second half of the run) and with Gaussian sensor noise of the
 default standard deviations (seeded ``numpy.random.Generator``; the noise that reaches
 the estimate). A scale at which the observer fails (too small a Xi makes the corrected
-equations too stiff for the step) is recorded as such, with the time it failed. Writes ``--out`` (default ``results/covariance_sweep/``): ``sweep.png``,
-``table.md``, ``summary.json`` with the command, revision, parameters and date.
+equations too stiff for the step) is recorded as such, with the time it failed.
+
+Writes ``--out`` (default ``results/covariance_sweep/``): ``sweep.png``, ``table.md``,
+``summary.json`` with the command, revision, parameters and date. ``--out`` must be a new
+or empty folder, or one this study wrote (:mod:`studies.outputs`; the default folder of
+the repository may be adopted while it holds only files of these names); it is checked
+before the runs. The prototype run comes from :mod:`studies.prototype_cache`
+(``--cache-dir``; ``--no-cache`` runs it anew and refreshes the entry).
 """
 
 from __future__ import annotations
@@ -25,15 +31,19 @@ import numpy as np  # noqa: E402
 
 from observer.covariances import ObserverCovariances  # noqa: E402
 from observer.simulate import simulate_observer  # noqa: E402
-from studies.cli import run_main  # noqa: E402
-from studies.passat_observer import DEFAULT_CACHE, prototype_run  # noqa: E402
-from studies.provenance import atomic_output, provenance, write_json  # noqa: E402
+from studies.cli import nonnegative_int, positive_float, run_main  # noqa: E402
+from studies.outputs import check_output_folder, study_output  # noqa: E402
+from studies.prototype_cache import DEFAULT_CACHE, prototype_run  # noqa: E402
+from studies.provenance import provenance, write_json  # noqa: E402
 from vehicle.maneuver import load_maneuver  # noqa: E402
 from vehicle.parameters import MODEL_EXTRA_MASS_KG, load_parameters  # noqa: E402
 from vehicle.run import SimulationError, VehicleRun  # noqa: E402
 from vehicle.run_plots import body_quantities  # noqa: E402
 
+STUDY = "studies.covariance_sweep"
 DEFAULT_OUT = Path("results/covariance_sweep")
+#: every file the study may write into ``--out``
+OUTPUTS = ("sweep.png", "table.md", "summary.json")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -42,11 +52,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--params", type=Path, default=None)
     ap.add_argument("--maneuver", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    ap.add_argument("--t-end", type=float, default=6.0)
-    ap.add_argument("--dt", type=float, default=1e-3)
-    ap.add_argument("--scales", type=float, nargs="+", default=[1e-2, 1.0, 1e2, 1e4, 1e6])
-    ap.add_argument("--seed", type=int, default=20261213)
-    ap.add_argument("--cache-dir", type=Path, default=DEFAULT_CACHE)
+    ap.add_argument("--t-end", type=positive_float, default=6.0, help="end time, s (default 6)")
+    ap.add_argument("--dt", type=positive_float, default=1e-3, help="fixed time step, s (default 0.001)")
+    ap.add_argument("--scales", type=positive_float, nargs="+", default=[1e-2, 1.0, 1e2, 1e4, 1e6],
+                    help="factors on the measurement covariance Xi")
+    ap.add_argument("--seed", type=nonnegative_int, default=20261213, help="seed of the sensor noise")
+    ap.add_argument("--no-cache", action="store_true",
+                    help="run the prototype even if a cached run matches, and refresh the cache entry")
+    ap.add_argument("--cache-dir", type=Path, default=DEFAULT_CACHE, help="where the prototype run is cached")
     return ap.parse_args(argv)
 
 
@@ -63,13 +76,14 @@ def _second_half_rms(reference: VehicleRun, run: VehicleRun, key: str) -> float:
 
 
 def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
-    prov = provenance("studies.covariance_sweep", argv)
-    if any(not (np.isfinite(s) and s > 0) for s in args.scales):
+    check_output_folder(args.out, STUDY, OUTPUTS)
+    prov = provenance(STUDY, argv)
+    if any(not (np.isfinite(s) and s > 0) for s in args.scales):   # run_study called without parse_args
         raise ValueError(f"--scales must be positive, got {args.scales}")
     params = load_parameters(args.params)
     model_params = params.with_extra_chassis_mass(MODEL_EXTRA_MASS_KG)
     maneuver = load_maneuver(args.maneuver)
-    proto, cached = prototype_run(params, maneuver, args.dt, args.t_end, args.cache_dir)
+    proto, cached = prototype_run(params, maneuver, args.dt, args.t_end, args.cache_dir, refresh=args.no_cache)
     rng = np.random.default_rng(args.seed)
     std = np.asarray(ObserverCovariances().sensor_std)
     noisy = _noisy(proto, std, rng)
@@ -117,11 +131,14 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     table += [f"| {r['xi_scale']:g} | {cell(r['gap_com_z'], 1e3, 4)} | {cell(r['gap_pitch'], 1, 5)} | "
               f"{cell(r['noisy_com_z'], 1e3, 4)} | {cell(r['noisy_pitch'], 1, 5)} |" for r in rows]
     table += [""] + [f"Xi x {r['xi_scale']:g}: {r['failure']}" for r in rows if r["failure"]]
-    with atomic_output(args.out) as tmp:
-        fig.savefig(tmp / "sweep.png", dpi=120)
-        (tmp / "table.md").write_text(f"<!-- {prov['command']} @ {prov['git_revision']} -->\n" + "\n".join(table) + "\n")
-        write_json(tmp / "summary.json", summary)
-    plt.close(fig)
+    try:
+        with study_output(args.out, STUDY, OUTPUTS) as tmp:
+            fig.savefig(tmp / "sweep.png", dpi=120)
+            (tmp / "table.md").write_text(f"<!-- {prov['command']} @ {prov['git_revision']} -->\n"
+                                          + "\n".join(table) + "\n")
+            write_json(tmp / "summary.json", summary)
+    finally:
+        plt.close(fig)
     return summary
 
 
@@ -131,7 +148,7 @@ def report(summary: dict, args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main("studies.covariance_sweep", argv, parse_args, run_study, report)
+    return run_main(STUDY, argv, parse_args, run_study, report)
 
 
 if __name__ == "__main__":

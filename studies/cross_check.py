@@ -9,7 +9,9 @@ equilibrium of both: the road-plane position and yaw are neutral at rest).
 Writes ``--out`` (default ``results/cross_check/``): ``channels.png`` and ``body.png``
 (overlays at 1 ms, or the middle step), ``differences.png``, ``summary.json`` (max and
 RMS difference per channel, CoM and Cardan differences per step, cost and counts, with
-the command, revision, parameters and date).
+the command, revision, parameters and date). ``--out`` must be a new or empty folder, or
+one this study wrote (:mod:`studies.outputs`; the default folder of the repository may be
+adopted while it holds only files of these names); it is checked before the runs.
 """
 
 from __future__ import annotations
@@ -21,15 +23,19 @@ import numpy as np
 
 from observer.car import build_car
 from observer.simulate import simulate_model
-from studies.cli import run_main
-from studies.provenance import atomic_output, provenance, write_json
+from studies.cli import positive_float, run_main
+from studies.outputs import check_output_folder, study_output
+from studies.provenance import provenance, write_json
 from vehicle.maneuver import load_maneuver
 from vehicle.parameters import load_parameters
 from vehicle.prototype import Prototype
 from vehicle.run import SimulationError, VehicleRun
 from vehicle.run_plots import plot_body_overlay, plot_channel_overlay, plot_differences
 
+STUDY = "studies.cross_check"
 DEFAULT_OUT = Path("results/cross_check")
+#: every file the study may write into ``--out``
+OUTPUTS = ("channels.png", "body.png", "differences.png", "summary.json")
 
 
 def differences(prototype: VehicleRun, model: VehicleRun) -> dict:
@@ -58,19 +64,20 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--params", type=Path, default=None, help="parameter file")
     ap.add_argument("--maneuver", type=Path, default=None, help="maneuver file")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
-    ap.add_argument("--t-end", type=float, default=None, help="end time, s (default: the maneuver's)")
-    ap.add_argument("--dts", type=float, nargs="+", default=[0.002, 0.001, 0.0005],
+    ap.add_argument("--t-end", type=positive_float, default=None, help="end time, s (default: the maneuver's)")
+    ap.add_argument("--dts", type=positive_float, nargs="+", default=[0.002, 0.001, 0.0005],
                     help="time steps, s (default 0.002 0.001 0.0005)")
     return ap.parse_args(argv)
 
 
 def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
-    prov = provenance("studies.cross_check", argv)  # the code as it is when the run starts
+    check_output_folder(args.out, STUDY, OUTPUTS)
+    prov = provenance(STUDY, argv)  # the code as it is when the run starts
     params = load_parameters(args.params)
     maneuver = load_maneuver(args.maneuver)
     for dt in args.dts:
         if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
-            raise ValueError(f"time step dt = {dt!r} s must be in (0, 0.01]")
+            raise ValueError(f"--dts: time step dt = {dt!r} s must be in (0, 0.01]")
     car = build_car(params, maneuver)
     by_dt, runs = [], {}
     for dt in sorted(args.dts, reverse=True):
@@ -106,7 +113,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         },
     }
     proto, model = runs[main_dt]
-    with atomic_output(args.out) as tmp:
+    with study_output(args.out, STUDY, OUTPUTS) as tmp:
         labels = {"prototype (Exudyn)": proto, "model (in-house)": model}
         plot_channel_overlay(labels, tmp / "channels.png")
         plot_body_overlay(labels, tmp / "body.png", title=f"prototype vs in-house model, dt = {main_dt * 1e3:g} ms")
@@ -123,7 +130,7 @@ def report(summary: dict, args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main("studies.cross_check", argv, parse_args, run_study, report)
+    return run_main(STUDY, argv, parse_args, run_study, report)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ run through the same online interface, ``update(t, y)``, with the same covarianc
   ``--seed``);
 * car: the first ``--t-end`` seconds of the ISO maneuver, the model with 100 kg more on
   the chassis fed with the Exudyn prototype's 14 noise-free channels (the prototype run
-  comes from :func:`studies.passat_observer.prototype_run`, cached in ``--cache-dir``),
+  comes from :func:`studies.prototype_cache.prototype_run`, cached in ``--cache-dir``),
   both filters from the model's static equilibrium, the default
   :class:`~observer.covariances.ObserverCovariances`. The UKF uses ``alpha =
   --car-alpha`` (default 0.1) there: with alpha = 1 the default P0 puts sigma points
@@ -24,7 +24,9 @@ ratio. The CPU times are of one run on a shared machine: ratios are the figure t
 
 Writes ``--out`` (default ``results/filter_comparison/``) when the study has finished:
 ``summary.json`` (all figures, command, revision, parameters, date), ``table.md`` and
-``figure.png``.
+``figure.png``. ``--out`` must be a new or empty folder, or one this study wrote
+(:mod:`studies.outputs`; the default folder of the repository may be adopted while it
+holds only files of these names); it is checked before the runs.
 """
 
 from __future__ import annotations
@@ -49,14 +51,18 @@ from observer.matrix_r import PositionProblemError
 from observer.mechanisms import four_bar
 from observer.simulate import model_static_state
 from observer.unscented import UnscentedObserver
-from studies.cli import run_main
-from studies.passat_observer import DEFAULT_CACHE, prototype_run
-from studies.provenance import atomic_output, provenance, write_json
+from studies.cli import nonnegative_int, positive_float, run_main
+from studies.outputs import check_output_folder, study_output
+from studies.prototype_cache import DEFAULT_CACHE, prototype_run
+from studies.provenance import provenance, write_json
 from vehicle.maneuver import load_maneuver
 from vehicle.parameters import MODEL_EXTRA_MASS_KG, load_parameters
 from vehicle.run import SimulationError
 
+STUDY = "studies.filter_comparison"
 DEFAULT_OUT = Path("results/filter_comparison")
+#: every file the study may write into ``--out``
+OUTPUTS = ("figure.png", "table.md", "summary.json")
 FILTERS = ("ekf", "ukf")
 FOUR_BAR_THETA0 = np.pi / 2 + 0.4          # release angle of the crank, rad
 FOUR_BAR_START_ERROR = (0.15, 1.0)         # initial estimate minus truth: rad, rad/s
@@ -87,13 +93,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--params", type=Path, default=None)
     ap.add_argument("--maneuver", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    ap.add_argument("--t-end", type=float, default=0.3, help="car window, s of the maneuver (default 0.3)")
-    ap.add_argument("--four-bar-t-end", type=float, default=1.5, help="four-bar horizon, s (default 1.5)")
-    ap.add_argument("--dt", type=float, default=1e-3)
-    ap.add_argument("--seed", type=int, default=20261213, help="seed of the four-bar's sensor noise")
-    ap.add_argument("--alpha", type=float, default=1.0, help="UKF sigma-point spread on the four-bar")
-    ap.add_argument("--car-alpha", type=float, default=0.1, help="UKF sigma-point spread on the car")
-    ap.add_argument("--no-cache", action="store_true", help="run the prototype even if a cached run matches")
+    ap.add_argument("--t-end", type=positive_float, default=0.3, help="car window, s of the maneuver (default 0.3)")
+    ap.add_argument("--four-bar-t-end", type=positive_float, default=1.5, help="four-bar horizon, s (default 1.5)")
+    ap.add_argument("--dt", type=positive_float, default=1e-3, help="fixed time step, s (default 0.001)")
+    ap.add_argument("--seed", type=nonnegative_int, default=20261213, help="seed of the four-bar's sensor noise")
+    ap.add_argument("--alpha", type=positive_float, default=1.0, help="UKF sigma-point spread on the four-bar")
+    ap.add_argument("--car-alpha", type=positive_float, default=0.1, help="UKF sigma-point spread on the car")
+    ap.add_argument("--no-cache", action="store_true",
+                    help="run the prototype even if a cached run matches, and refresh the cache entry")
     ap.add_argument("--cache-dir", type=Path, default=DEFAULT_CACHE, help="where the prototype run is cached")
     return ap.parse_args(argv)
 
@@ -196,7 +203,7 @@ def car_part(args: argparse.Namespace) -> tuple[dict, dict]:
     params = load_parameters(args.params)
     model_params = params.with_extra_chassis_mass(MODEL_EXTRA_MASS_KG)
     maneuver = load_maneuver(args.maneuver)
-    proto, cached = prototype_run(params, maneuver, args.dt, args.t_end, None if args.no_cache else args.cache_dir)
+    proto, cached = prototype_run(params, maneuver, args.dt, args.t_end, args.cache_dir, refresh=args.no_cache)
     print(f"car prototype: {'cached run reused' if cached else 'run'} ({proto.steps} steps)", flush=True)
     cov = ObserverCovariances(dt=args.dt)
     times, channels = proto.time[1:], proto.channels[1:]
@@ -287,7 +294,8 @@ def _table(summary: dict) -> str:
 
 
 def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
-    prov = provenance("studies.filter_comparison", argv)
+    check_output_folder(args.out, STUDY, OUTPUTS)
+    prov = provenance(STUDY, argv)
     for label, value in (("--t-end", args.t_end), ("--four-bar-t-end", args.four_bar_t_end)):
         if not (np.isfinite(value) and value >= 2 * args.dt):
             raise ValueError(f"{label} = {value!r} s must cover at least two steps of {args.dt} s")
@@ -310,7 +318,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     fig = _figure(fb_tracks, car_tracks, summary)
     table = _table(summary)
     try:
-        with atomic_output(args.out) as tmp:
+        with study_output(args.out, STUDY, OUTPUTS) as tmp:
             fig.savefig(tmp / "figure.png", dpi=120)
             (tmp / "table.md").write_text(f"<!-- {prov['command']} @ {prov['git_revision']} -->\n" + table)
             write_json(tmp / "summary.json", summary)
@@ -326,7 +334,7 @@ def report(summary: dict, args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main("studies.filter_comparison", argv, parse_args, run_study, report)
+    return run_main(STUDY, argv, parse_args, run_study, report)
 
 
 if __name__ == "__main__":

@@ -13,15 +13,20 @@ Writes ``--out`` (default ``results/passat_observer/``): ``figure3.png`` (inputs
 RMS and maximum error of the model and of the observer against the prototype for each
 Fig. 4 quantity and each channel), with the command, revision, parameters and date.
 
-The prototype run is cached in ``--cache-dir`` (default ``.cache/passat_observer/``) and reused when the parameter
-file, the maneuver file, the step, the end time and the code of ``vehicle/`` are unchanged;
-the study says when it does. ``--no-cache`` forces a new run.
+The prototype run is cached in ``--cache-dir`` (default ``.cache/prototype/``,
+:mod:`studies.prototype_cache`) and reused when the parameter file, the maneuver file, the
+step, the end time and the code of ``vehicle/`` are unchanged; the study says when it
+does. ``--no-cache`` runs the prototype anew and refreshes the cache entry.
+
+``--out`` must be a new or empty folder, or one this study wrote (:mod:`studies.outputs`;
+the default folder of the repository may be adopted while it holds only files of the
+names above); it is checked before the runs. Exit code 2 on bad input or a failed run,
+130 on Ctrl-C.
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 from pathlib import Path
 
@@ -29,16 +34,19 @@ import numpy as np
 
 from observer.covariances import ObserverCovariances
 from observer.simulate import simulate_model, simulate_observer
-from studies.cli import run_main
-from studies.provenance import REPO_ROOT, atomic_output, provenance, write_json
+from studies.cli import positive_float, run_main
+from studies.outputs import check_output_folder, study_output
+from studies.prototype_cache import DEFAULT_CACHE, prototype_run
+from studies.provenance import provenance, write_json
 from vehicle.maneuver import load_maneuver
 from vehicle.parameters import load_parameters
-from vehicle.prototype import Prototype
 from vehicle.run import VehicleRun
 from vehicle.run_plots import BODY_QUANTITIES, body_quantities, plot_body_overlay, plot_inputs
 
+STUDY = "studies.passat_observer"
 DEFAULT_OUT = Path("results/passat_observer")
-DEFAULT_CACHE = REPO_ROOT / ".cache" / "passat_observer"
+#: every file the study may write into ``--out``
+OUTPUTS = ("figure3.png", "figure4.png", "table1.md", "summary.json")
 PAPER_TABLE1 = {"prototype": (48.09, 22938), "model": (48.06, 22935), "observer": (228.37, 113817)}
 
 
@@ -57,43 +65,17 @@ def errors(reference: VehicleRun, run: VehicleRun) -> dict:
     return out
 
 
-def _cache_key(params_file: str, maneuver_file: str, dt: float, t_end: float | None) -> str:
-    """Hash of everything the prototype run depends on: its input files, step, end time
-    and the whole of ``vehicle/`` (loader, maneuver interpolation, tire law, prototype)."""
-    h = hashlib.sha256()
-    code = sorted((Path(__file__).parents[1] / "vehicle").glob("*.py"))
-    for path in (params_file, maneuver_file, *code):
-        h.update(Path(path).read_bytes())
-    h.update(repr((dt, t_end)).encode())
-    return h.hexdigest()
-
-
-def prototype_run(params, maneuver, dt: float, t_end: float | None, cache: Path | None) -> tuple[VehicleRun, bool]:
-    """The prototype's run, from the cache folder when its inputs are unchanged (None: no cache)."""
-    key = _cache_key(params.source, maneuver.source, dt, t_end)
-    if cache is None:
-        return Prototype(params, maneuver, dt).simulate(t_end), False
-    # one file per key: runs of other horizons or inputs (other studies') stay cached
-    run_file, key_file = cache / f"prototype-{key[:16]}.npz", cache / f"prototype-{key[:16]}.key"
-    if run_file.is_file() and key_file.is_file() and key_file.read_text() == key:
-        return VehicleRun.load_npz(run_file), True
-    run = Prototype(params, maneuver, dt).simulate(t_end)
-    cache.mkdir(parents=True, exist_ok=True)
-    run.save_npz(run_file)
-    key_file.write_text(key)
-    return run, False
-
-
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m studies.passat_observer", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--params", type=Path, default=None)
     ap.add_argument("--maneuver", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    ap.add_argument("--t-end", type=float, default=None)
-    ap.add_argument("--dt", type=float, default=1e-3)
-    ap.add_argument("--xi-scale", type=float, default=1.0, help="factor on the measurement covariance Xi")
-    ap.add_argument("--no-cache", action="store_true", help="run the prototype even if a cached run matches")
+    ap.add_argument("--t-end", type=positive_float, default=None, help="end time, s (default: the maneuver's)")
+    ap.add_argument("--dt", type=positive_float, default=1e-3, help="fixed time step, s (default 0.001)")
+    ap.add_argument("--xi-scale", type=positive_float, default=1.0, help="factor on the measurement covariance Xi")
+    ap.add_argument("--no-cache", action="store_true",
+                    help="run the prototype even if a cached run matches, and refresh the cache entry")
     ap.add_argument("--cache-dir", type=Path, default=DEFAULT_CACHE, help="where the prototype run is cached")
     return ap.parse_args(argv)
 
@@ -118,12 +100,13 @@ def _table(runs: dict[str, VehicleRun], cached: bool) -> str:
 
 
 def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
-    prov = provenance("studies.passat_observer", argv)
+    check_output_folder(args.out, STUDY, OUTPUTS)
+    prov = provenance(STUDY, argv)
     params = load_parameters(args.params)
     model_params = params.with_extra_chassis_mass(100.0)
     maneuver = load_maneuver(args.maneuver)
     covariances = ObserverCovariances(dt=args.dt, xi_scale=args.xi_scale)
-    proto, cached = prototype_run(params, maneuver, args.dt, args.t_end, None if args.no_cache else args.cache_dir)
+    proto, cached = prototype_run(params, maneuver, args.dt, args.t_end, args.cache_dir, refresh=args.no_cache)
     print(f"prototype: {'cached run reused' if cached else 'run'}, CPU {proto.cpu_time_s:.1f} s", flush=True)
     model = simulate_model(model_params, maneuver, args.dt, args.t_end)
     print(f"model: CPU {model.cpu_time_s:.1f} s", flush=True)
@@ -150,7 +133,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         "observer_counters": counters,
         "errors": {"model": errors(proto, model), "observer": errors(proto, observer)},
     }
-    with atomic_output(args.out) as tmp:
+    with study_output(args.out, STUDY, OUTPUTS) as tmp:
         plot_inputs(maneuver, tmp / "figure3.png")
         plot_body_overlay(runs, tmp / "figure4.png",
                           title="prototype (Exudyn), model (+100 kg) and observer (EKF, 14 position sensors)")
@@ -169,7 +152,7 @@ def report(summary: dict, args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main("studies.passat_observer", argv, parse_args, run_study, report)
+    return run_main(STUDY, argv, parse_args, run_study, report)
 
 
 if __name__ == "__main__":

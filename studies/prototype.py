@@ -11,8 +11,11 @@ Runs the Exudyn prototype (the "real car") on the maneuver and writes ``--out``
 * ``summary.json``: cost, DOF count, speed, lateral acceleration, cone clearance, and the
   command, revision, parameters and date that produced them.
 
-A run that fails (invalid input, Newton failure, NaN) exits non-zero and leaves any
-previous results untouched.
+``--out`` must be a new or empty folder, or one this study wrote (its marker
+``.study-output.json``); the default folder of the repository may be adopted while it holds
+only files of the names above (:mod:`studies.outputs`). It is checked before the run.
+A run that fails (invalid input, Newton failure, NaN) exits with code 2 and leaves any
+previous results untouched; Ctrl-C exits with code 130.
 """
 
 from __future__ import annotations
@@ -22,22 +25,26 @@ from pathlib import Path
 
 import numpy as np
 
-from studies.cli import run_main
-from studies.provenance import atomic_output, provenance, write_json
+from studies.cli import positive_float, run_main
+from studies.outputs import check_output_folder, study_output
+from studies.provenance import provenance, write_json
 from vehicle.iso_course import body_corners, cone_violation, iso3888_lanes
 from vehicle.maneuver import load_maneuver
 from vehicle.parameters import load_parameters
 from vehicle.prototype import Prototype
 from vehicle.run_plots import plot_channels, plot_inputs, plot_path, plot_speed_lateral
 
+STUDY = "studies.prototype"
 DEFAULT_OUT = Path("results/prototype")
+#: every file the study may write into ``--out``
+OUTPUTS = ("inputs.png", "path.png", "speed_lateral.png", "channels.png", "trajectory.npz", "summary.json")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m studies.prototype", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--t-end", type=float, default=None, help="end time, s (default: the maneuver's)")
-    ap.add_argument("--dt", type=float, default=1e-3, help="fixed time step, s (default 0.001)")
+    ap.add_argument("--t-end", type=positive_float, default=None, help="end time, s (default: the maneuver's)")
+    ap.add_argument("--dt", type=positive_float, default=1e-3, help="fixed time step, s (default 0.001)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
     ap.add_argument("--params", type=Path, default=None, help="parameter file (default vehicle/data/passat.toml)")
     ap.add_argument("--maneuver", type=Path, default=None,
@@ -46,7 +53,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
-    prov = provenance("studies.prototype", argv)  # the code as it is when the run starts
+    check_output_folder(args.out, STUDY, OUTPUTS)
+    prov = provenance(STUDY, argv)  # the code as it is when the run starts
     params = load_parameters(args.params)
     maneuver = load_maneuver(args.maneuver)
     proto = Prototype(params, maneuver, args.dt)
@@ -90,7 +98,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         lanes, violation = (), np.zeros(len(run.time))
         summary["max_cone_violation_m"] = None
 
-    with atomic_output(args.out) as tmp:
+    with study_output(args.out, STUDY, OUTPUTS) as tmp:
         plot_inputs(maneuver, tmp / "inputs.png")
         if lanes:
             plot_path(run, corners, lanes, violation, tmp / "path.png")
@@ -111,7 +119,7 @@ def report(summary: dict, args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main("studies.prototype", argv, parse_args, run_study, report)
+    return run_main(STUDY, argv, parse_args, run_study, report)
 
 
 if __name__ == "__main__":

@@ -1,24 +1,21 @@
-"""What every study writes beside its results, and how it writes them.
+"""What every study writes beside its results.
 
 * :func:`provenance`: the command that reproduces the results, the git revision (with a
   ``-dirty`` mark when the work tree has uncommitted changes), the date and the machine.
-* :func:`atomic_output`: results are written into a temporary sibling folder that
-  replaces the target only when the study has finished, so a failed run never leaves a
-  partial ``results/`` folder behind.
+* :func:`write_json`: a results file in JSON, without NaN or Inf.
+
+How and where the results are written (a folder the study owns, files replaced one by
+one): :mod:`studies.outputs`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import json
 import platform
 import shlex
-import shutil
 import subprocess
 import sys
-import tempfile
-from collections.abc import Iterator
 from dataclasses import asdict, is_dataclass
 from pathlib import Path
 from typing import Any
@@ -73,19 +70,3 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
     """Pretty JSON; refuses NaN and Inf so that they never reach a results file."""
     path.write_text(json.dumps(to_jsonable(data), indent=2, allow_nan=False) + "\n")
 
-
-@contextlib.contextmanager
-def atomic_output(out: Path) -> Iterator[Path]:
-    """Yield a temporary folder that replaces ``out`` only if the block succeeds."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    tmp.chmod(0o755)
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)

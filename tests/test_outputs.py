@@ -1,5 +1,6 @@
 """The output folders of the studies: what they refuse, what they replace, what they leave alone."""
 
+import importlib
 import json
 import os
 import signal
@@ -297,4 +298,18 @@ def test_study_refuses_a_bad_out_before_it_runs(tmp_path, monkeypatch, capsys):
         assert study.main(["--t-end", "0.05", "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert f"studies.prototype: error: --out '{out}'" in err and why in err
-    assert (REPO_ROOT / ".git").exists() and notes.read_text() == "mine"
+    assert (REPO_ROOT / "pyproject.toml").is_file() and (REPO_ROOT / "studies").is_dir()
+    assert notes.read_text() == "mine"
+
+
+STUDIES = ("prototype", "passat_observer", "benchmark", "covariance_sweep", "cross_check", "filter_comparison")
+
+
+@pytest.mark.parametrize("name", STUDIES)
+def test_every_study_may_write_its_default_results_folder(name):
+    """The committed ``results/<name>/`` holds only files the study declares (or its marker),
+    and the study's default ``--out`` is that folder."""
+    study = importlib.import_module(f"studies.{name}")
+    assert study.DEFAULT_OUT == Path("results") / name
+    assert outputs.default_folder(study.STUDY) == REPO_ROOT / "results" / name
+    check_output_folder(REPO_ROOT / study.DEFAULT_OUT, study.STUDY, study.OUTPUTS)

@@ -18,4 +18,7 @@ def test_larger_xi_trusts_the_model_more(tmp_path):
 
 def test_bad_scale_is_refused(tmp_path, capsys):
     assert main(["--scales", "-1", "--out", str(tmp_path / "x"), "--t-end", "0.01"]) == 2
-    assert "--scales must be positive" in capsys.readouterr().err
+    assert "argument --scales: must be a positive number, got '-1'" in capsys.readouterr().err
+    assert main(["--scales", "1", "nan", "--out", str(tmp_path / "x"), "--t-end", "0.01"]) == 2
+    assert "argument --scales: must be a finite number, got 'nan'" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

@@ -10,7 +10,7 @@ def test_short_study_writes_its_outputs_and_the_ukf_tracks(tmp_path):
     args = ["--t-end", "0.01", "--four-bar-t-end", "0.2", "--seed", "5", "--out", str(out),
             "--cache-dir", str(tmp_path / "cache")]
     assert main(args) == 0
-    assert {"summary.json", "table.md", "figure.png"} == {p.name for p in out.iterdir()}
+    assert {"summary.json", "table.md", "figure.png", ".study-output.json"} == {p.name for p in out.iterdir()}
     s = json.loads((out / "summary.json").read_text())
     assert {"provenance", "parameters", "four_bar", "car", "cost_ratio_ukf_to_ekf"} <= set(s)
     assert s["parameters"]["seed"] == 5 and "--seed 5" in s["provenance"]["command"]

@@ -5,6 +5,7 @@ import json
 import pytest
 
 from studies.passat_observer import main
+from studies.prototype_cache import CacheWarning
 
 
 def test_short_study_writes_figure4_table1_and_errors(tmp_path):
@@ -27,6 +28,20 @@ def test_short_study_writes_figure4_table1_and_errors(tmp_path):
     s2 = json.loads((out / "summary.json").read_text())
     assert s2["prototype_cached"]
     assert "cached run" in (out / "table1.md").read_text()
+
+
+def test_no_cache_runs_the_prototype_anew_and_repairs_the_entry(tmp_path, recwarn):
+    out, cache = tmp_path / "po", tmp_path / "cache"
+    args = ["--t-end", "0.02", "--out", str(out), "--cache-dir", str(cache)]
+    assert main(args) == 0
+    (npz,) = cache.glob("prototype-*.npz")
+    npz.write_bytes(npz.read_bytes()[:100])          # truncated: every later run would warn
+    assert main(args + ["--no-cache"]) == 0
+    assert not json.loads((out / "summary.json").read_text())["prototype_cached"]
+    assert not [w for w in recwarn if issubclass(w.category, CacheWarning)]
+    assert main(args) == 0                           # the refreshed entry is whole and reused
+    assert json.loads((out / "summary.json").read_text())["prototype_cached"]
+    assert not [w for w in recwarn if issubclass(w.category, CacheWarning)]
 
 
 @pytest.mark.slow
