@@ -132,6 +132,8 @@ def check_output_folder(out: Path, study: str, names: Collection[str]) -> Path:
     OutputError
         Naming the folder and why (see the module docstring).
     """
+    if isinstance(names, str):
+        raise TypeError(f"names must be a collection of file names, not the string {names!r}")
     target = Path(out).expanduser().absolute().resolve()
     why = _forbidden(target)
     if why is not None:
