@@ -17,6 +17,9 @@ with the tangent of Eq. (20) for C1 = I, C2 = 0::
 
     dg/dz = Mbar + dt/2 Mbar (K1 + dt/2 K2) + dt^2/4 R^T [K R + C R (2/dt + K1)]
 
+With some channels missing or rejected, ``C`` keeps the rows of the channels used
+(``C1 = I[A]``), ``Delta = z[A] - y[A]`` and ``K`` has one column per used channel.
+
 The gain ``K = P C^T Xi^{-1}`` comes from the Riccati equation (:mod:`observer.riccati`)
 with the state matrix A, Eq. (9), by forward differences of f through the kinematics
 (default), or as the paper's approximation Eq. (10) (``jacobian="eq10"``), refreshed every
@@ -25,10 +28,30 @@ with the state matrix A, Eq. (9), by forward differences of f through the kinema
 :class:`TwoSizeObserver` is the formulation of the paper's earlier works: the trapezoidal
 rule on both sets of Eq. (13), a Newton-Raphson of size 2 n_i. It gives the same
 estimates; it exists to show that, and what the reduction to n_i saves.
+
+Robustness (see :mod:`observer.filter_interface` for what every update guarantees)
+----------------------------------------------------------------------------------
+* Innovation: against the model's prediction ``x- = (z-, .)`` of this instant (the
+  Taylor step of :func:`~observer.integrator.predict_positions`) with the covariance
+  ``S = C P- C^T + Xi / dt``, ``P- = F P F^T + Q_d`` the Lyapunov flow over the step
+  (``Xi / dt`` is the per-sample variance of a sensor whose intensity is ``Xi``).
+  Channels beyond the gate are left out of this step.
+* Correction limit: where ``|K1 Delta|`` or ``|K2 Delta|`` at the prediction would exceed
+  ``max_correction_rate`` or ``max_correction_acceleration`` (a start far from the
+  truth, with P0 large and the gain on precise sensors huge), the measurement
+  covariance of the step is inflated by ``1 / s`` with the largest ``s <= 1`` that
+  keeps them within the limits. The state and P then take the same, smaller, part of
+  the measurement, so P stays consistent with the error that is left and the gate does
+  not lock the correct channels out afterwards.
+* Atomic update: the step is computed on copies; a step whose Newton-Raphson fails with
+  the measurement is retried as a predict-only step (K = 0, P by the Lyapunov flow) and
+  says so; only a model that cannot step even without the measurement raises
+  :class:`~observer.integrator.NewtonError`, and then nothing has changed.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -36,10 +59,16 @@ import numpy as np
 import scipy.linalg as la
 
 from observer.dense_solvers import LUFactor
-from observer.filter_interface import Estimate, MeasurementError, check_measurement
-from observer.integrator import NewtonError, newton
-from observer.matrix_r import KinematicState, MatrixR
-from observer.riccati import CovarianceError, LyapunovTransition, check_covariance, kalman_gain, riccati_step
+from observer.filter_interface import (
+    Estimate, InnovationGate, MeasurementError, channel_names, check_measurement, innovation, one_blas_thread,
+)
+from observer.integrator import (
+    DEFAULT_ACCELERATION_TOL, ROUNDOFF, NewtonError, newton, position_tolerance, predict_positions,
+)
+from observer.matrix_r import KinematicState, MatrixR, PositionProblemError
+from observer.riccati import (
+    CovarianceError, LyapunovTransition, check_covariance, check_positive_semidefinite, kalman_gain, riccati_step,
+)
 
 
 __all__ = ["EKFObserver", "Estimate", "Linearization", "MeasurementError", "TwoSizeObserver"]
@@ -55,6 +84,29 @@ class Linearization(NamedTuple):
     transition: LyapunovTransition   # exp(A dt) and Q_d over one step
 
 
+class _Prediction(NamedTuple):
+    """What one step starts from: the model's prediction of this instant and P-."""
+
+    z: np.ndarray            # Taylor prediction of z (Newton's start)
+    w: np.ndarray            # Taylor prediction of w
+    q_guess: np.ndarray      # seed of the position problems
+    zhat: np.ndarray         # Eq. (15): 2/dt z_n + zd_n
+    what: np.ndarray         # Eq. (15): 2/dt w_n + dw_n
+    p_minus: np.ndarray      # F P F^T + Q_d
+
+
+class _Step(NamedTuple):
+    """The outcome of one step, committed only when the whole update has succeeded."""
+
+    z: np.ndarray
+    w: np.ndarray
+    dw: np.ndarray
+    zd: np.ndarray
+    state: KinematicState
+    iterations: int
+    blocks: Linearization     # refreshed when Newton-Raphson stalled
+
+
 @dataclass
 class EKFObserver:
     """Continuous EKF observer at position level, size n_i (Eq. 19).
@@ -68,11 +120,15 @@ class EKFObserver:
     dt
         Fixed time step (the sensors' sampling period).
     theta, xi, p0
-        Process, measurement and initial covariances (2n_i, n_i, 2n_i square, SPD).
+        Process, measurement and initial covariances (2n_i, n_i, 2n_i square). Theta and
+        P0 may be positive semi-definite (a zero variance: that part is known exactly,
+        the Riccati flow keeps it so); Xi must be positive definite (its inverse is the
+        gain's weight).
     t0
         Time of the initial estimate; each :meth:`update` must be one ``dt`` later.
-    tol, max_iter
-        Newton-Raphson tolerance on the position correction and iteration limit per try.
+    acceleration_tol, max_iter
+        Newton-Raphson tolerance on the leftover in the accelerations (see
+        :func:`observer.integrator.position_tolerance`) and iteration limit per try.
         The limit is a cap, not a cost: a step converges in 1-3 iterations, but after a
         jump in the sensors at standstill (a 1 mrad yaw outlier) the tires sit on the
         friction ellipse's kink, where the refreshed tangent makes Newton cycle and only
@@ -86,6 +142,14 @@ class EKFObserver:
         whose Newton-Raphson stalls refreshes at once. On the car's first 2 s, 20 instead of
         10 costs 10 % more Newton iterations and 12 % less CPU, and moves the estimate by
         less than 1e-4 m from one linearized at every step.
+    gate
+        The per-channel chi-square gate on the innovations.
+    max_correction_rate, max_correction_acceleration
+        Limits on ``|K1 Delta|`` (z units per second) and ``|K2 Delta|`` (per second
+        squared) at the prediction (module docstring); no limit by default, since they
+        are in the model's units (:func:`observer.simulate.car_observer` sets the car's).
+    names
+        Channel names for the rejections (default ``z[i]``).
     """
 
     kinematics: MatrixR
@@ -96,14 +160,18 @@ class EKFObserver:
     xi: np.ndarray
     p0: np.ndarray
     t0: float = 0.0
-    tol: float = 1e-9
+    acceleration_tol: float = DEFAULT_ACCELERATION_TOL
     max_iter: int = 30
     fd_step: float = 1e-7
     jacobian: str = "finite-difference"
     refresh_every: int = 20
+    gate: InnovationGate = InnovationGate()
+    max_correction_rate: float = np.inf
+    max_correction_acceleration: float = np.inf
+    names: Sequence[str] | None = None
     counters: dict[str, int] = field(default_factory=lambda: {
         "steps": 0, "newton_iterations": 0, "residual_evaluations": 0, "tangent_evaluations": 0,
-        "predict_only_steps": 0})
+        "predict_only_steps": 0, "rejected_channels": 0, "newton_failures": 0, "limited_corrections": 0})
 
     def __post_init__(self) -> None:
         ni = self.kinematics.n_independent
@@ -113,10 +181,16 @@ class EKFObserver:
             raise ValueError(f"jacobian = {self.jacobian!r}: use 'finite-difference' or 'eq10'")
         if self.refresh_every < 1:
             raise ValueError(f"refresh_every = {self.refresh_every!r} must be at least 1")
-        self.theta = check_covariance("Theta", self.theta, 2 * ni)
+        if not (np.isfinite(self.acceleration_tol) and self.acceleration_tol > 0.0):
+            raise ValueError(f"acceleration_tol = {self.acceleration_tol!r} must be positive")
+        for name in ("max_correction_rate", "max_correction_acceleration"):
+            value = getattr(self, name)
+            if not (value > 0.0):      # inf: no limit
+                raise ValueError(f"{name} = {value!r} must be positive (inf for no limit)")
+        self.theta = check_covariance("Theta", self.theta, 2 * ni, semidefinite=True)
         self.xi = check_covariance("Xi", self.xi, ni)
-        self.p = check_covariance("P0", self.p0, 2 * ni)
-        self.c = np.hstack([np.eye(ni), np.zeros((ni, ni))])
+        self.p = check_covariance("P0", self.p0, 2 * ni, semidefinite=True)
+        self.names = channel_names(self.names, ni)
         q0 = self.kinematics.system.coordinates.initial_vector()
         self.t = self.t0
         self.state = self.kinematics.kinematics(q0, np.asarray(self.z0, float), np.asarray(self.w0, float), self.t0)
@@ -124,6 +198,7 @@ class EKFObserver:
         self.w = np.asarray(self.w0, dtype=float).copy()
         self.dw = self.kinematics.accelerations(self.state)
         self.zd = self.w.copy()
+        self._dw_previous: np.ndarray | None = None
         self._blocks = self._linearization(self.state)
 
     # ------------------------------------------------------------------ model pieces
@@ -175,82 +250,171 @@ class EKFObserver:
         """Feed the measurement ``y`` taken at ``t`` (one step after the last); get the estimate.
 
         ``y=None`` (a missing sample) makes a predict-only step: the model runs on with
-        K = 0 and P grows by the Lyapunov flow alone.
+        K = 0 and P grows by the Lyapunov flow alone; a NaN channel is a missing channel.
+        See the module docstring for the gate, the correction limit and the retry.
+
+        Raises
+        ------
+        MeasurementError
+            A sample of the wrong size or off the time grid (nothing changes).
+        NewtonError
+            The model cannot step even without the measurement (nothing changes).
         """
         y = check_measurement(t, y, self.t, self.dt, self.kinematics.n_independent)
+        with one_blas_thread():
+            return self._update(t, y)
+
+    def _update(self, t: float, y: np.ndarray | None) -> Estimate:
+        ni = self.kinematics.n_independent
+        prior = self._prediction()
+        notes: list[str] = []
+        innov, rejected = None, ()
+        used = np.empty(0, dtype=int)
+        if y is not None:
+            s_full = prior.p_minus[:ni, :ni] + self.xi / self.dt
+            innov, rejected = innovation(y, prior.z, s_full, self.gate, self.names)
+            used = innov.channels[innov.accepted]
+        scale, step = 1.0, None
+        if used.size:
+            p_new, gain, scale = self._measurement(used, y, prior)
+            try:
+                step = self._step_impl(t, y, gain, used, prior)
+            except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
+                notes.append(f"Newton-Raphson failed with the measurement ({exc}); "
+                             "the step was made again without it (predict-only)")
+                self.counters["newton_failures"] += 1
+        if step is None:
+            p_new, scale = prior.p_minus, 1.0
+            gain = np.zeros((2 * ni, 0))
+            try:
+                step = self._step_impl(t, y, gain, np.empty(0, dtype=int), prior)
+            except (PositionProblemError, np.linalg.LinAlgError) as exc:
+                raise NewtonError(f"observer step to t = {t:.6f} s failed without the measurement too: {exc}") from exc
+        predict_only = gain.shape[1] == 0
+        if predict_only and y is not None and not notes:
+            notes.append("every channel rejected: predict-only step")
+        if scale < 1.0:
+            notes.append(f"correction limited: measurement covariance inflated by {1.0 / scale:.3g}")
+        self._commit(t, step, p_new, prior)
+        self.counters["predict_only_steps"] += int(predict_only)
+        self.counters["rejected_channels"] += sum(r.reason != "non-finite value" for r in rejected)
+        self.counters["limited_corrections"] += int(scale < 1.0)
+        return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), step.iterations, innov,
+                        rejected, predict_only, tuple(notes), scale)
+
+    def _prediction(self) -> _Prediction:
+        """The model's prediction of the next instant from the current estimate (nothing changes)."""
+        dt, s = self.dt, self.state
+        qdd = s.r @ self.dw + s.c
+        return _Prediction(
+            z=predict_positions(self.z, self.zd, self.dw, self._dw_previous, dt),
+            w=self.w + dt * self.dw,
+            q_guess=s.q + dt * s.qd + 0.5 * dt**2 * qdd,
+            zhat=2.0 / dt * self.z + self.zd,
+            what=2.0 / dt * self.w + self.dw,
+            p_minus=self._blocks.transition.apply(self.p),
+        )
+
+    def _measurement(self, used: np.ndarray, y: np.ndarray, prior: _Prediction
+                     ) -> tuple[np.ndarray, np.ndarray, float]:
+        """P at the new instant and the gain for the channels ``used``, with the correction limit.
+
+        Returns ``P``, ``K = P C^T (Xi_A / s)^{-1}`` and ``s``.
+        """
+        ni = self.kinematics.n_independent
+        c = np.zeros((used.size, 2 * ni))
+        c[np.arange(used.size), used] = 1.0
+        xi = self.xi[np.ix_(used, used)]
+        delta = prior.z[used] - y[used]
         blocks = self._blocks
-        if y is None:
-            self.p = blocks.transition.apply(self.p)
-            gain = np.zeros((2 * self.kinematics.n_independent, self.kinematics.n_independent))
-            y = np.zeros(self.kinematics.n_independent)
-            self.counters["predict_only_steps"] += 1
-        else:
-            self.p = riccati_step(self.p, blocks.a, self.c, self.theta, self.xi, self.dt, blocks.transition)
-            gain = kalman_gain(self.p, self.c, self.xi)
-        try:
-            np.linalg.cholesky(self.p)
-        except np.linalg.LinAlgError:
-            raise CovarianceError(f"P lost positive definiteness at t = {t:.6f} s") from None
-        iterations = self._step_impl(t, y, gain)
+        scale = 1.0
+        for _ in range(3):   # the gain grows a little as P shrinks less: check again
+            p_new = riccati_step(self.p, blocks.a, c, self.theta, xi / scale, self.dt, blocks.transition)
+            gain = kalman_gain(p_new, c, xi / scale)
+            rate = np.max(np.abs(gain[:ni] @ delta)) / self.max_correction_rate
+            acc = np.max(np.abs(gain[ni:] @ delta)) / self.max_correction_acceleration
+            excess = max(rate, acc)
+            if excess <= 1.0 + 1e-9:
+                break
+            scale /= excess
+        return p_new, gain, scale
+
+    def _commit(self, t: float, step: _Step, p_new: np.ndarray, prior: _Prediction) -> None:
+        """The new estimate replaces the old one: the only place the observer's state changes."""
+        check_positive_semidefinite("P", p_new, f"at t = {t:.6f} s")
+        self._dw_previous = self.dw
+        self.t, self.z, self.w, self.dw, self.zd, self.state = t, step.z, step.w, step.dw, step.zd, step.state
+        self.p = p_new
+        self._blocks = step.blocks
         self.counters["steps"] += 1
-        return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), iterations)
+        self.counters["newton_iterations"] += step.iterations
+        if self.counters["steps"] % self.refresh_every == 0:
+            self._blocks = self._linearization(step.state)
 
-    def _trial(self, z: np.ndarray, t: float, y: np.ndarray, k1: np.ndarray):
-        delta = z - y
-        w = 2.0 / self.dt * z - self._zhat + k1 @ delta
-        dw = 2.0 / self.dt * w - self._what
-        state = self.kinematics.kinematics(self._q_guess, z, w, t)
-        return state, delta, w, dw
+    @staticmethod
+    def _gains_on_z(gain: np.ndarray, used: np.ndarray, ni: int) -> tuple[np.ndarray, np.ndarray]:
+        """``K1 C1`` and ``K2 C1`` (n_i square) for ``C1 = I[used]``."""
+        k1c, k2c = np.zeros((ni, ni)), np.zeros((ni, ni))
+        k1c[:, used] = gain[:ni]
+        k2c[:, used] = gain[ni:]
+        return k1c, k2c
 
-    def _step_impl(self, t: float, y: np.ndarray, gain: np.ndarray) -> int:
+    def _step_impl(self, t: float, y: np.ndarray | None, gain: np.ndarray, used: np.ndarray,
+                   prior: _Prediction) -> _Step:
+        """Solve Eq. (19) for z at ``t`` with the gain of the channels ``used`` (none: predict-only)."""
         ni, dt = self.kinematics.n_independent, self.dt
-        k1, k2 = gain[:ni], gain[ni:]
-        has_measurement = bool(np.any(gain))
-        self._zhat = 2.0 / dt * self.z + self.zd
-        self._what = 2.0 / dt * self.w + self.dw
-        qdd = self.state.r @ self.dw + self.state.c
-        self._q_guess = self.state.q + dt * self.state.qd + 0.5 * dt**2 * qdd
-        z_pred = self.z + dt * self.zd + 0.5 * dt**2 * self.dw
+        k1c, k2c = self._gains_on_z(gain, used, ni)
+        y_full = np.zeros(ni)
+        if used.size:
+            y_full[used] = y[used]
+        tol = position_tolerance(self.acceleration_tol, dt, prior.z)
+        evaluated: list[tuple[np.ndarray, KinematicState, np.ndarray]] = []   # the last trial point
 
-        evaluated: list[tuple[np.ndarray, KinematicState]] = []   # the last trial point
+        def trial(z: np.ndarray) -> tuple[KinematicState, np.ndarray, np.ndarray, np.ndarray]:
+            delta = z - y_full          # only the used columns of K1 C1, K2 C1 are non-zero
+            w = 2.0 / dt * z - prior.zhat + k1c @ delta        # Eq. (16)
+            dw = 2.0 / dt * w - prior.what                     # Eq. (17)
+            return self.kinematics.kinematics(prior.q_guess, z, w, t), delta, w, dw
 
         def residual(z: np.ndarray) -> np.ndarray:
             self.counters["residual_evaluations"] += 1
-            state, delta, _, dw = self._trial(z, t, y, k1)
-            evaluated[:] = [(z, state)]
+            state, delta, _, dw = trial(z)
             mbar, qbar = self.kinematics.projected(state)
-            correction = mbar @ (k2 @ delta) if has_measurement else 0.0
-            return 0.25 * dt**2 * (mbar @ dw - qbar + correction)
+            evaluated[:] = [(z, state, mbar)]
+            return 0.25 * dt**2 * (mbar @ dw - qbar + mbar @ (k2c @ delta))    # Eq. (18)
 
+        blocks = self._blocks
+        eye = np.eye(ni)
         total = 0
         for attempt in range(2):
             if attempt == 1:   # stale linearization: refresh it at the prediction
-                self._blocks = self._linearization(self._trial(z_pred, t, y, k1)[0])
-            mbar0, rkr, rcr = self._blocks[:3]
-            # Eq. (20) with C1 = I, C2 = 0
-            tangent = (mbar0 + 0.5 * dt * mbar0 @ (k1 + 0.5 * dt * k2)
-                       + 0.25 * dt**2 * (rkr + rcr @ (2.0 / dt * np.eye(ni) + k1)))
-            converged, iterations, z = newton(residual, LUFactor(tangent).solve,
-                                              z_pred, self.tol, self.max_iter, contraction_limit=0.8)
+                blocks = self._linearization(trial(prior.z)[0])
+            _, rkr, rcr = blocks[:3]
+            force_part = 0.25 * dt**2 * (rkr + rcr @ (2.0 / dt * eye + k1c))
+            gain_part = 0.5 * dt * (k1c + 0.5 * dt * k2c)
+
+            def solve(rhs: np.ndarray) -> np.ndarray:
+                # Eq. (20) with C1 = I[used], C2 = 0, at the last trial point's own Mbar
+                mbar = evaluated[0][2]
+                return LUFactor(mbar + mbar @ gain_part + force_part).solve(rhs)
+
+            converged, iterations, z = newton(residual, solve, prior.z, tol, self.max_iter, contraction_limit=0.8)
             total += iterations
             if converged:
                 break
-        self.counters["newton_iterations"] += total
         if not converged:
             raise NewtonError(f"observer Newton-Raphson did not converge at t = {t:.6f} s "
                               f"(step {self.counters['steps'] + 1}) in {total} iterations, tangent refreshed")
-        delta = z - y
-        w = 2.0 / dt * z - self._zhat + k1 @ delta
-        dw = 2.0 / dt * w - self._what
+        delta = z - y_full
+        w = 2.0 / dt * z - prior.zhat + k1c @ delta
+        dw = 2.0 / dt * w - prior.what
         # the converged z is the last trial point plus a correction below tol: move that
         # point's kinematics to it to first order instead of solving them again
-        z_last, state_last = evaluated[0]
+        z_last, state_last, _ = evaluated[0]
         state = self.kinematics.with_velocity(state_last, w, z - z_last)
-        self.t, self.z, self.w, self.dw, self.state = t, z, w, dw, state
-        self.zd = w - k1 @ delta
-        if (self.counters["steps"] + 1) % self.refresh_every == 0:
-            self._blocks = self._linearization(state)
-        return total
+        if not (np.all(np.isfinite(state.q)) and np.all(np.isfinite(w))):
+            raise NewtonError(f"non-finite observer state at t = {t:.6f} s (step {self.counters['steps'] + 1})")
+        return _Step(z, w, dw, w - k1c @ delta, state, total, blocks)
 
 
 @dataclass
@@ -259,30 +423,36 @@ class TwoSizeObserver(EKFObserver):
 
     Residual ``r1 = z - z_n - dt/2 (zd_n + w - K1 Delta)``,
     ``r2 = w - w_n - dt/2 (dw_n + Mbar^{-1} (Qbar - Mbar K2 Delta))``, solved by Newton with
-    a forward-difference Jacobian of size 2 n_i (refreshed every step).
+    a forward-difference Jacobian of size 2 n_i (refreshed once if it stalls). The
+    tolerance on w is the acceleration tolerance times dt/2 (a leftover in w is one of
+    ``2/dt`` times it in dw, Eq. 15).
     """
 
-    def _step_impl(self, t: float, y: np.ndarray, gain: np.ndarray) -> int:
+    def _step_impl(self, t: float, y: np.ndarray | None, gain: np.ndarray, used: np.ndarray,
+                   prior: _Prediction) -> _Step:
         ni, dt = self.kinematics.n_independent, self.dt
-        k1, k2 = gain[:ni], gain[ni:]
-        qdd = self.state.r @ self.dw + self.state.c
-        self._q_guess = self.state.q + dt * self.state.qd + 0.5 * dt**2 * qdd
+        k1c, k2c = self._gains_on_z(gain, used, ni)
+        y_full = np.zeros(ni)
+        if used.size:
+            y_full[used] = y[used]
 
         def accel(z: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, KinematicState]:
-            state = self.kinematics.kinematics(self._q_guess, z, w, t)
+            state = self.kinematics.kinematics(prior.q_guess, z, w, t)
             mbar, qbar = self.kinematics.projected(state)
-            return la.solve(mbar, qbar, assume_a="pos") - k2 @ (z - y), state
+            return la.solve(mbar, qbar, assume_a="pos") - k2c @ (z - y_full), state
 
         def residual(x: np.ndarray) -> np.ndarray:
             self.counters["residual_evaluations"] += 1
             z, w = x[:ni], x[ni:]
             dw, _ = accel(z, w)
             return np.concatenate([
-                z - self.z - 0.5 * dt * (self.zd + w - k1 @ (z - y)),
+                z - self.z - 0.5 * dt * (self.zd + w - k1c @ (z - y_full)),
                 w - self.w - 0.5 * dt * (self.dw + dw),
             ])
 
-        x0 = np.concatenate([self.z + dt * self.zd + 0.5 * dt**2 * self.dw, self.w + dt * self.dw])
+        x0 = np.concatenate([prior.z, prior.w])
+        tol = np.concatenate([position_tolerance(self.acceleration_tol, dt, prior.z),
+                              np.maximum(0.5 * self.acceleration_tol * dt, ROUNDOFF * np.abs(prior.w))])
         x, total = x0, 0
         for _attempt in range(2):   # the second with the Jacobian at the last iterate
             r0 = residual(x)
@@ -291,18 +461,15 @@ class TwoSizeObserver(EKFObserver):
                 dx = np.zeros(2 * ni)
                 dx[j] = self.fd_step
                 jac[:, j] = (residual(x + dx) - r0) / self.fd_step
-            converged, iterations, x = newton(residual, LUFactor(jac).solve,
-                                              x, self.tol, self.max_iter, contraction_limit=0.8)
+            converged, iterations, x = newton(residual, LUFactor(jac).solve, x, tol, self.max_iter,
+                                              contraction_limit=0.8)
             total += iterations
             if converged:
                 break
-        self.counters["newton_iterations"] += total
         if not converged:
             raise NewtonError(f"2n_i observer Newton-Raphson did not converge at t = {t:.6f} s")
         z, w = x[:ni], x[ni:]
         dw, state = accel(z, w)
-        self.t, self.z, self.w, self.dw, self.state = t, z, w, dw, state
-        self.zd = w - k1 @ (z - y)
-        if (self.counters["steps"] + 1) % self.refresh_every == 0:
-            self._blocks = self._linearization(state)
-        return total
+        if not (np.all(np.isfinite(state.q)) and np.all(np.isfinite(w))):
+            raise NewtonError(f"non-finite 2n_i observer state at t = {t:.6f} s")
+        return _Step(z, w, dw, w - k1c @ (z - y_full), state, total, self._blocks)

@@ -5,36 +5,122 @@ One measurement in, one estimate out::
     estimate = observer.update(t, y)      # y: the n_i sensor channels at t, or None
 
 so that the same object serves a recorded run (:func:`observer.simulate.simulate_observer`,
-``studies.filter_comparison``) and a live sensor stream. The time step is fixed: ``t`` must
-be one ``dt`` after the last estimate; a missing sample is ``y=None``, a predict-only step.
-Implementations: :class:`observer.ekf.EKFObserver` (continuous EKF, n_i, Eq. 19),
-:class:`observer.ekf.TwoSizeObserver` (2 n_i) and :class:`observer.unscented.UnscentedObserver`
-(discrete UKF, filterpy).
+``studies.filter_comparison``, ``studies.sensor_faults``) and a live sensor stream. The
+time step is fixed: ``t`` must be one ``dt`` after the last estimate; a missing sample is
+``y=None`` (a predict-only step), a missing channel is NaN.
+
+What an update guarantees (:class:`observer.ekf.EKFObserver`,
+:class:`observer.ekf.TwoSizeObserver`, :class:`observer.unscented.UnscentedObserver`):
+
+* a malformed sample (wrong size, a time stamp off the grid) raises
+  :class:`MeasurementError` and changes nothing;
+* a channel that is not finite, or whose innovation fails the chi-square gate
+  (:class:`InnovationGate`), is not used for that step; the :class:`Estimate` names it
+  and says why (:class:`Rejection`);
+* every :class:`Estimate` carries the innovation of the channels present, its
+  covariance, the standardized innovations and the normalized innovation squared (NIS);
+* an update is atomic: if it raises, the time, the estimate and P are exactly as before.
 """
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from functools import cache
 from typing import Protocol
 
 import numpy as np
+from scipy.stats import chi2
 
 from observer.matrix_r import KinematicState, MatrixR
 
 
 class MeasurementError(ValueError):
-    """A measurement sample is malformed: wrong size, NaN/Inf, or out of time order."""
+    """A measurement sample is malformed: wrong size or out of time order."""
+
+
+@dataclass(frozen=True)
+class InnovationGate:
+    """Per-channel chi-square gate on the standardized innovation.
+
+    Channel ``i`` is rejected for a step when ``nu_i^2 / S_ii`` exceeds the chi-square
+    (one degree of freedom) quantile of ``1 - false_alarm``: a correct filter with
+    Gaussian errors rejects a good sample with probability ``false_alarm``. The default,
+    1e-7, is a 5.3-sigma gate: it never trips on the clean default run of the car
+    (``studies.sensor_faults`` measures the largest standardized innovation there).
+    ``enabled=False`` uses every finite channel.
+    """
+
+    false_alarm: float = 1e-7
+    enabled: bool = True
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.false_alarm < 1.0):
+            raise ValueError(f"false_alarm = {self.false_alarm!r} must be in (0, 1)")
+
+    @property
+    def sigmas(self) -> float:
+        """The gate as a bound on ``|nu_i| / sqrt(S_ii)``."""
+        return float(np.sqrt(chi2.isf(self.false_alarm, 1)))
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """A channel left out of one update, and why."""
+
+    channel: int
+    name: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class Innovation:
+    """The innovation of one update, over the channels present (finite) in the sample.
+
+    ``value = y - h(x-)`` against the model's prediction ``x-`` for this instant,
+    ``covariance = S = C P- C^T + R_d`` with ``R_d`` the per-sample measurement covariance,
+    ``standardized = value / sqrt(diag S)``; ``accepted`` marks the channels that passed
+    the gate, and ``nis = nu_A^T S_AA^{-1} nu_A`` over them (chi-square with
+    ``accepted.sum()`` degrees of freedom for a consistent filter).
+    """
+
+    channels: np.ndarray
+    value: np.ndarray
+    covariance: np.ndarray
+    standardized: np.ndarray
+    accepted: np.ndarray
+    nis: float
+
+    @property
+    def dof(self) -> int:
+        """Degrees of freedom of :attr:`nis`: the number of accepted channels."""
+        return int(np.count_nonzero(self.accepted))
 
 
 @dataclass(frozen=True)
 class Estimate:
-    """One observer output: time, independent positions and velocities, covariance."""
+    """One observer output: time, independent positions and velocities, covariance,
+    and what the update did with the sample.
+
+    ``innovation`` is None for a predict-only step asked for by ``y=None``; ``rejected``
+    names the channels left out; ``predict_only`` is True when no channel corrected the
+    model (no sample, all rejected, or a measurement step whose Newton-Raphson failed and
+    was retried without the measurement); ``notes`` says in words what happened beyond a
+    plain update; ``correction_scale`` < 1 when the correction of this step was limited
+    (the measurement covariance was inflated by its inverse).
+    """
 
     t: float
     z: np.ndarray
     w: np.ndarray
     p: np.ndarray
     newton_iterations: int
+    innovation: Innovation | None = None
+    rejected: tuple[Rejection, ...] = ()
+    predict_only: bool = False
+    notes: tuple[str, ...] = ()
+    correction_scale: float = 1.0
 
 
 class StateObserver(Protocol):
@@ -64,7 +150,8 @@ def check_measurement(t: float, y: np.ndarray | None, t_last: float, dt: float, 
     t
         Time stamp of the sample; must be ``t_last + dt`` (relative tolerance 1e-9).
     y
-        The sample: None (missing, a predict-only step) or ``size`` finite values.
+        The sample: None (missing, a predict-only step) or ``size`` values, NaN for a
+        missing channel (a non-finite channel is left out of the update and reported).
     t_last, dt
         Time of the last estimate and the fixed step.
     size
@@ -77,7 +164,7 @@ def check_measurement(t: float, y: np.ndarray | None, t_last: float, dt: float, 
     Raises
     ------
     MeasurementError
-        Naming the offending time stamp, shape or channels.
+        Naming the offending time stamp or shape.
     """
     expected = t_last + dt
     if not np.isfinite(t) or abs(t - expected) > 1e-9 * max(1.0, abs(t)):
@@ -87,12 +174,74 @@ def check_measurement(t: float, y: np.ndarray | None, t_last: float, dt: float, 
         )
     if y is None:
         return None
-    y = np.asarray(y, dtype=float)
+    try:
+        y = np.asarray(y, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise MeasurementError(f"measurement at t = {t:.6f} s is not numeric: {exc}") from None
     if y.shape != (size,):
         raise MeasurementError(f"measurement at t = {t:.6f} s has shape {y.shape}, expected ({size},)")
-    if not np.all(np.isfinite(y)):
-        bad = np.flatnonzero(~np.isfinite(y)).tolist()
-        raise MeasurementError(
-            f"measurement at t = {t:.6f} s has non-finite channels {bad}: pass y=None for a predict-only step"
-        )
     return y
+
+
+def channel_names(names: Sequence[str] | None, size: int) -> tuple[str, ...]:
+    """Names of the sensor channels, ``z[i]`` by default; their number must be ``size``."""
+    if names is None:
+        return tuple(f"z[{i}]" for i in range(size))
+    names = tuple(str(n) for n in names)
+    if len(names) != size:
+        raise ValueError(f"{len(names)} channel names given for {size} channels")
+    return names
+
+
+def innovation(y: np.ndarray, predicted: np.ndarray, s_full: np.ndarray, gate: InnovationGate,
+               names: Sequence[str]) -> tuple[Innovation, tuple[Rejection, ...]]:
+    """Innovation of the finite channels of ``y`` against ``predicted``, gated per channel.
+
+    Parameters
+    ----------
+    y
+        The sample (NaN or Inf where a channel is missing).
+    predicted
+        ``h(x-)``, the model's prediction of every channel.
+    s_full
+        ``C P- C^T + R_d`` over every channel.
+    gate
+        The per-channel chi-square gate.
+    names
+        Channel names, for the rejections.
+    """
+    finite = np.isfinite(y)
+    rejected = [Rejection(int(i), names[i], "non-finite value") for i in np.flatnonzero(~finite)]
+    present = np.flatnonzero(finite)
+    nu = y[present] - predicted[present]
+    s = s_full[np.ix_(present, present)]
+    standardized = nu / np.sqrt(np.diag(s))
+    bound = gate.sigmas
+    accepted = np.abs(standardized) <= bound if gate.enabled else np.ones(present.size, dtype=bool)
+    for k in np.flatnonzero(~accepted):
+        i = int(present[k])
+        rejected.append(Rejection(i, names[i], f"gate: standardized innovation {standardized[k]:+.3g} "
+                                               f"beyond +-{bound:.3g} (innovation {nu[k]:+.4g})"))
+    acc = np.flatnonzero(accepted)
+    nis = float(nu[acc] @ np.linalg.solve(s[np.ix_(acc, acc)], nu[acc])) if acc.size else 0.0
+    rejected.sort(key=lambda r: r.channel)
+    return Innovation(present, nu, s, standardized, accepted, nis), tuple(rejected)
+
+
+@cache
+def _blas_controller():
+    from threadpoolctl import ThreadpoolController
+    return ThreadpoolController()
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Run the block with one BLAS thread.
+
+    The observers' matrices are small (at most a few hundred rows): a multithreaded BLAS
+    only adds synchronization, and on a loaded machine a 36 x 36 solve took 2.3 ms
+    instead of 4 us with two threads. Every ``update`` enters this itself (about 17 us,
+    with the controller made once), so a caller need not.
+    """
+    with _blas_controller().limit(limits=1, user_api="blas"):
+        yield

@@ -29,8 +29,19 @@ class CovarianceError(ValueError):
     """A covariance is not symmetric positive definite."""
 
 
-def check_covariance(name: str, matrix: np.ndarray, size: int | None = None) -> np.ndarray:
-    """Return ``matrix`` as a float array if it is a symmetric positive-definite square matrix."""
+def check_covariance(name: str, matrix: np.ndarray, size: int | None = None, *, semidefinite: bool = False
+                     ) -> np.ndarray:
+    """Return ``matrix`` as a float array if it is a symmetric positive-definite square matrix.
+
+    ``semidefinite=True`` admits zero eigenvalues (a process noise ``Theta = diag(0, q)``
+    when only the accelerations are uncertain, or a P0 that knows some coordinates
+    exactly): the Riccati flow needs Xi to be definite, not Theta or P. The measurement
+    flow ``P - P C^T (C P C^T + Xi/tau)^{-1} C P`` and the Lyapunov flow
+    ``F P F^T + Q_d`` map positive semi-definite P to positive semi-definite P, and
+    ``Q_d`` is definite as soon as the pair (A, Theta) is controllable (the velocities'
+    noise reaches the positions through ``dz/dt = w``), so P becomes definite after one
+    step.
+    """
     m = np.asarray(matrix, dtype=float)
     if m.ndim != 2 or m.shape[0] != m.shape[1] or (size is not None and m.shape[0] != size):
         raise CovarianceError(f"{name} must be a square matrix of size {size}, got shape {m.shape}")
@@ -38,6 +49,9 @@ def check_covariance(name: str, matrix: np.ndarray, size: int | None = None) -> 
         raise CovarianceError(f"{name} has non-finite entries")
     if not np.allclose(m, m.T, rtol=1e-10, atol=1e-14 * max(1.0, np.abs(m).max())):
         raise CovarianceError(f"{name} is not symmetric")
+    if semidefinite:
+        check_positive_semidefinite(name, m)
+        return m
     try:
         np.linalg.cholesky(m)
     except np.linalg.LinAlgError:
@@ -45,6 +59,22 @@ def check_covariance(name: str, matrix: np.ndarray, size: int | None = None) -> 
             f"{name} is not positive definite (smallest eigenvalue {np.linalg.eigvalsh(m).min():.3e})"
         ) from None
     return m
+
+
+def check_positive_semidefinite(name: str, m: np.ndarray, where: str = "") -> None:
+    """Raise :class:`CovarianceError` unless symmetric ``m`` has no eigenvalue below
+    ``-1e-12 max|m|`` (rounding) and is finite."""
+    where = f" {where}" if where else ""
+    if not np.all(np.isfinite(m)):
+        raise CovarianceError(f"{name} has non-finite entries{where}")
+    try:
+        np.linalg.cholesky(m)      # the usual case, and the cheap test
+        return
+    except np.linalg.LinAlgError:
+        pass
+    smallest = float(np.linalg.eigvalsh(m).min())
+    if smallest < -1e-12 * max(np.abs(m).max(), np.finfo(float).tiny):
+        raise CovarianceError(f"{name} is not positive semi-definite{where} (smallest eigenvalue {smallest:.3e})")
 
 
 def kalman_gain(p: np.ndarray, c: np.ndarray, xi: np.ndarray) -> np.ndarray:

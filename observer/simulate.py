@@ -8,11 +8,11 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from observer.car import CarModel, build_car
-from observer.integrator import NewtonError, TrapezoidalIntegrator
+from observer.integrator import DEFAULT_ACCELERATION_TOL, NewtonError, TrapezoidalIntegrator
 from observer.matrix_r import KinematicState, PositionProblemError
 from observer.statics import static_equilibrium
 from vehicle.maneuver import Maneuver
-from vehicle.measurements import cardan_angles
+from vehicle.measurements import CHANNEL_NAMES, cardan_angles
 from vehicle.parameters import VehicleParameters
 from vehicle.run import SimulationError, VehicleRun
 
@@ -94,7 +94,7 @@ def simulate_model(
     dt: float = 1e-3,
     t_end: float | None = None,
     z0: np.ndarray | None = None,
-    tol: float = 1e-9,
+    acceleration_tol: float = DEFAULT_ACCELERATION_TOL,
 ) -> VehicleRun:
     """The in-house model from rest (its static equilibrium, or ``z0``) over the maneuver.
 
@@ -116,7 +116,7 @@ def simulate_model(
     # (measured: 3x the CPU time with two OpenBLAS threads on two cores)
     with threadpool_limits(limits=1, user_api="blas"):
         cpu0, wall0 = time.process_time(), time.perf_counter()
-        integ = TrapezoidalIntegrator(car.kinematics, z_start, np.zeros(14), dt, tol=tol)
+        integ = TrapezoidalIntegrator(car.kinematics, z_start, np.zeros(14), dt, acceleration_tol=acceleration_tol)
         rec = _Recorder(car, steps)
         rec.record(integ.state, integ.z, integ.zdd)
         try:
@@ -132,19 +132,31 @@ def simulate_model(
 
 OBSERVER_FORMULATIONS = ("n_i", "2n_i")
 
+#: the car observer's limits on the correction terms of Eq. (13) at the prediction,
+#: |K1 Delta| in m/s (rad/s for the angles) and |K2 Delta| in m/s^2: far above what the
+#: sensor noise asks for once P has settled, and what lets the observer converge from a
+#: start 5 cm high, 2 deg of roll off and 1 m/s too fast (without them, or with 10 times
+#: more, the first corrections throw the suspensions about and the run fails within
+#: 0.1 s; studies.sensor_faults, case wrong_start)
+CAR_MAX_CORRECTION_RATE = 10.0
+CAR_MAX_CORRECTION_ACCELERATION = 500.0
+
 
 def car_observer(params: VehicleParameters, maneuver: Maneuver, dt: float, t0: float = 0.0, covariances=None,
-                 z0: np.ndarray | None = None, formulation: str = "n_i"):
+                 z0: np.ndarray | None = None, formulation: str = "n_i", w0: np.ndarray | None = None,
+                 **options):
     """The car's EKF observer, ready for ``update(t, y)`` (the online entry point).
 
     The model of ``params`` (the +100 kg car for the paper's study) at rest in its own
-    static equilibrium (or at ``z0``) at ``t0``, with ``covariances`` (default
-    :class:`~observer.covariances.ObserverCovariances` for ``dt``).
+    static equilibrium, or at ``z0`` with velocities ``w0`` (default zero; see
+    :func:`observer.perturbed_start.perturbed_start` for a displaced start), at ``t0``,
+    with ``covariances`` (default :class:`~observer.covariances.ObserverCovariances` for
+    ``dt``) and the channel names of :data:`vehicle.measurements.CHANNEL_NAMES`.
 
     ``formulation``: ``"n_i"`` (Eq. 19, :class:`~observer.ekf.EKFObserver`) or ``"2n_i"``
-    (:class:`~observer.ekf.TwoSizeObserver`). Returns ``(car, observer)``; the caller
-    feeds one sample per ``dt`` (see :mod:`observer.filter_interface`). Run it with one
-    BLAS thread (``threadpoolctl.threadpool_limits(1, "blas")``): the matrices are small.
+    (:class:`~observer.ekf.TwoSizeObserver``); ``options`` go to it (``gate``,
+    ``acceleration_tol``, ...). Returns ``(car, observer)``; the caller feeds one sample per
+    ``dt`` (see :mod:`observer.filter_interface`); each update runs with one BLAS thread.
     """
     from observer.covariances import ObserverCovariances
     from observer.ekf import EKFObserver, TwoSizeObserver
@@ -155,8 +167,14 @@ def car_observer(params: VehicleParameters, maneuver: Maneuver, dt: float, t0: f
     cov = covariances or ObserverCovariances(dt=dt)
     car = build_car(params, maneuver)
     z_start = model_static_state(car) if z0 is None else np.asarray(z0, dtype=float)
-    obs = observers[formulation](car.kinematics, z_start, np.zeros(len(z_start)), dt, cov.theta, cov.xi, cov.p0,
-                                 t0=t0)
+    w_start = np.zeros(len(z_start)) if w0 is None else np.asarray(w0, dtype=float)
+    if z_start.shape != (car.kinematics.n_independent,) or w_start.shape != z_start.shape:
+        raise ValueError(f"z0 and w0 need {car.kinematics.n_independent} values each, "
+                         f"got shapes {z_start.shape} and {w_start.shape}")
+    options = {"max_correction_rate": CAR_MAX_CORRECTION_RATE,
+               "max_correction_acceleration": CAR_MAX_CORRECTION_ACCELERATION, **options}
+    obs = observers[formulation](car.kinematics, z_start, w_start, dt, cov.theta, cov.xi, cov.p0,
+                                 t0=t0, names=CHANNEL_NAMES, **options)
     return car, obs
 
 
@@ -167,6 +185,8 @@ def simulate_observer(
     covariances=None,
     z0: np.ndarray | None = None,
     formulation: str = "n_i",
+    w0: np.ndarray | None = None,
+    **options,
 ) -> tuple[VehicleRun, dict]:
     """The paper's "observer": the model corrected by the EKF with the 14 measured channels.
 
@@ -179,7 +199,7 @@ def simulate_observer(
     with threadpool_limits(limits=1, user_api="blas"):
         # as for the model: building the car and its static equilibrium is not timed
         car, obs = car_observer(params, maneuver, measurements.dt, float(measurements.time[0]), covariances, z0,
-                                formulation)
+                                formulation, w0, **options)
         cpu0, wall0 = time.process_time(), time.perf_counter()
         rec = _Recorder(car, steps)
         rec.record(obs.state, obs.z, obs.dw)

@@ -66,8 +66,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from observer.filter_interface import Estimate, check_measurement
-from observer.integrator import NewtonError, TrapezoidalIntegrator
+from collections.abc import Sequence
+
+from observer.filter_interface import (
+    Estimate, InnovationGate, channel_names, check_measurement, innovation, one_blas_thread,
+)
+from observer.integrator import DEFAULT_ACCELERATION_TOL, NewtonError, TrapezoidalIntegrator
 from observer.matrix_r import KinematicState, MatrixR, PositionProblemError
 from observer.riccati import CovarianceError, check_covariance
 
@@ -143,9 +147,20 @@ class UnscentedObserver:
     alpha, beta, kappa
         Merwe's sigma-point parameters: spread (``0 < alpha <= 1``), prior knowledge of
         the distribution (2 is optimal for a Gaussian) and secondary scaling.
-    tol, max_iter, fd_step
-        Newton tolerance, iteration limit and force-difference step of the sigma-point
-        steps (:class:`~observer.integrator.TrapezoidalIntegrator`).
+    acceleration_tol, max_iter, fd_step
+        Newton tolerance on the accelerations, iteration limit and force-difference step
+        of the sigma-point steps (:class:`~observer.integrator.TrapezoidalIntegrator`).
+    gate
+        Per-channel chi-square gate on the innovation ``y - x-[:n_i]`` with
+        ``S = P-[:n_i, :n_i] + R_d`` (filterpy's S for the channels used).
+    names
+        Channel names for the rejections (default ``z[i]``).
+
+    A sigma point that cannot be stepped fails the prediction, which does not depend on
+    the sample, so there is no predict-only retry: the update raises
+    :class:`SigmaPointError` and leaves the estimate and P as they were. Theta may be
+    positive semi-definite; P0 must be definite (filterpy's sigma points take its
+    Cholesky factor).
     """
 
     kinematics: MatrixR
@@ -159,12 +174,14 @@ class UnscentedObserver:
     alpha: float = 1.0
     beta: float = 2.0
     kappa: float = 0.0
-    tol: float = 1e-9
+    acceleration_tol: float = DEFAULT_ACCELERATION_TOL
     max_iter: int = 12
     fd_step: float = 1e-7
+    gate: InnovationGate = InnovationGate()
+    names: Sequence[str] | None = None
     counters: dict[str, int] = field(default_factory=lambda: {
         "steps": 0, "sigma_point_steps": 0, "newton_iterations": 0, "predict_only_steps": 0,
-        "tangent_evaluations": 0})
+        "tangent_evaluations": 0, "rejected_channels": 0})
 
     def __post_init__(self) -> None:
         ni = self.kinematics.n_independent
@@ -174,15 +191,16 @@ class UnscentedObserver:
             raise ValueError(f"alpha = {self.alpha!r} must be in (0, 1]")
         if not (2 * ni + self.kappa > 0.0 and np.isfinite(self.beta)):
             raise ValueError(f"kappa = {self.kappa!r} must exceed -2 n_i = {-2 * ni}; beta = {self.beta!r}")
-        self.theta = check_covariance("Theta", self.theta, 2 * ni)
+        self.theta = check_covariance("Theta", self.theta, 2 * ni, semidefinite=True)
         self.xi = check_covariance("Xi", self.xi, ni)
         self.p0 = check_covariance("P0", self.p0, 2 * ni)
         self._ni = ni
+        self.names = channel_names(self.names, ni)
         self.q_d, self.r_d = discrete_covariances(self.theta, self.xi, self.dt)
         # one integrator for every sigma point: its tangent is reused (modified Newton)
         self._integrator = TrapezoidalIntegrator(
             self.kinematics, np.asarray(self.z0, float), np.asarray(self.w0, float), self.dt, t0=self.t0,
-            tol=self.tol, max_iter=self.max_iter, fd_step=self.fd_step)
+            acceleration_tol=self.acceleration_tol, max_iter=self.max_iter, fd_step=self.fd_step)
         self.t = self.t0
         self.state = self._integrator.state
         self.z = self.state.q[self.kinematics.iz].copy()
@@ -212,8 +230,7 @@ class UnscentedObserver:
         before = integ.counters["newton_iterations"]
         try:
             start = k.kinematics(self._q_seed, z, w, t)   # Eqs. (3)-(4), seeded at the estimate
-            integ.t, integ.state, integ.z, integ.zd = t, start, start.q[k.iz].copy(), w.copy()
-            integ.zdd = k.accelerations(start)              # Eq. (6)
+            integ.restart(t, start, w)                     # Eq. (6)
             integ.step()                                   # Eqs. (15), (19), (20)
         except (PositionProblemError, NewtonError, np.linalg.LinAlgError) as exc:
             raise SigmaPointError(self._sigma_message(index, t, z, w, str(exc))) from exc
@@ -259,7 +276,8 @@ class UnscentedObserver:
         """Feed the measurement ``y`` taken at ``t`` (one step after the last); get the estimate.
 
         ``y=None`` (a missing sample) makes a predict-only step: P grows by the spread of
-        the sigma points and Q_d.
+        the sigma points and Q_d; a NaN channel is a missing channel; channels beyond the
+        gate are left out and named in the estimate.
 
         Raises
         ------
@@ -269,22 +287,43 @@ class UnscentedObserver:
             A sigma point's model step failed (names t).
         CovarianceError
             P lost positive definiteness (names t).
+
+        Whatever it raises, the estimate, P and t are left as they were.
         """
         y = check_measurement(t, y, self.t, self.dt, self._ni)
+        x_before, p_before = self.filter.x.copy(), self.filter.P.copy()
+        try:
+            with one_blas_thread():
+                return self._update(t, y)
+        except BaseException:
+            self.filter.x, self.filter.P = x_before, p_before
+            raise
+
+    def _update(self, t: float, y: np.ndarray | None) -> Estimate:
+        ni = self._ni
         newton_before = self.counters["newton_iterations"]
         self._predict(t)
-        if y is None:
-            self.counters["predict_only_steps"] += 1
-        else:
-            self.filter.update(y)
+        innov, rejected = None, ()
+        used = np.empty(0, dtype=int)
+        if y is not None:
+            s_full = self.filter.P[:ni, :ni] + self.r_d
+            innov, rejected = innovation(y, self.filter.x[:ni], s_full, self.gate, self.names)
+            used = innov.channels[innov.accepted]
+        if used.size:
+            self.filter.update(y[used], R=self.r_d[np.ix_(used, used)], hx=lambda x: x[used])
             self.filter.P = 0.5 * (self.filter.P + self.filter.P.T)
             self._check_p(t, "measurement update")
         state = self._mean_state(t)
-        self.t, self.state = t, state
+        dw = self.kinematics.accelerations(state)
+        # commit: nothing below can fail
+        self.t, self.state, self.dw = t, state, dw
         self.z = state.q[self.kinematics.iz].copy()
-        self.w = self.filter.x[self._ni:].copy()
-        self.dw = self.kinematics.accelerations(state)
+        self.w = self.filter.x[ni:].copy()
         self.counters["steps"] += 1
+        self.counters["predict_only_steps"] += int(used.size == 0)
+        self.counters["rejected_channels"] += sum(r.reason != "non-finite value" for r in rejected)
         self.counters["tangent_evaluations"] = self._integrator.counters["tangent_evaluations"]
         iterations = self.counters["newton_iterations"] - newton_before
-        return Estimate(self.t, self.z.copy(), self.w.copy(), self.filter.P.copy(), iterations)
+        notes = ("every channel rejected: predict-only step",) if y is not None and used.size == 0 else ()
+        return Estimate(self.t, self.z.copy(), self.w.copy(), self.filter.P.copy(), iterations, innov,
+                        rejected, used.size == 0, notes)

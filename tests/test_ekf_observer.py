@@ -16,7 +16,7 @@ THETA0 = np.pi / 2 + 0.4
 def _truth(steps: int):
     """The four-bar released at THETA0: the 'prototype' (same model, exact sensors)."""
     mech = four_bar()
-    integ = TrapezoidalIntegrator(mech.kinematics, np.array([THETA0]), np.array([0.0]), DT, tol=1e-10)
+    integ = TrapezoidalIntegrator(mech.kinematics, np.array([THETA0]), np.array([0.0]), DT, acceleration_tol=1e-6)
     out = [(integ.t, integ.z.copy(), integ.zd.copy())]
     for _ in range(steps):
         integ.step()
@@ -27,7 +27,8 @@ def _truth(steps: int):
 def _observer(cls=EKFObserver, z0=THETA0, w0=0.0, xi=1e-6):
     mech = four_bar()
     return cls(mech.kinematics, np.array([z0]), np.array([w0]), DT,
-               theta=np.diag([1e-8, 1e-2]), xi=np.array([[xi]]), p0=np.diag([1e-2, 1.0]), tol=1e-10)
+               theta=np.diag([1e-8, 1e-2]), xi=np.array([[xi]]), p0=np.diag([1e-2, 1.0]),
+               acceleration_tol=1e-6)
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +76,8 @@ def test_missing_sample_is_a_predict_only_step(truth):
 
 @pytest.mark.parametrize("t_offset, y, message", [
     (0.0, np.array([1.0, 2.0]), "shape"),
-    (0.0, np.array([np.nan]), "non-finite channels"),
+    (0.0, np.array([[1.0]]), "shape"),
+    (0.0, np.array(["x"]), "not numeric"),
     (-2e-3, np.array([1.0]), "time stamps must increase"),
     (5e-3, np.array([1.0]), "expected the next sample"),
 ])

@@ -30,7 +30,7 @@ T_RACK = 14.025      # mid-segment of the rack knots: s, ds/dt and d2s/dt2 all n
 
 
 # ----------------------------------------------------------------------------- helpers
-def simulate(mechanism, z0, zd0, dt, steps, tol=1e-9, every=None):
+def simulate(mechanism, z0, zd0, dt, steps, acceleration_tol=None, every=None):
     """Integrate ``steps`` trapezoidal steps of a mechanism.
 
     Parameters
@@ -43,8 +43,8 @@ def simulate(mechanism, z0, zd0, dt, steps, tol=1e-9, every=None):
         Time step.
     steps : int
         Number of steps.
-    tol : float
-        Newton tolerance of the integrator.
+    acceleration_tol : float, optional
+        Newton tolerance of the integrator (its default if None).
     every : callable, optional
         Called as ``every(integrator)`` after each step.
 
@@ -54,7 +54,8 @@ def simulate(mechanism, z0, zd0, dt, steps, tol=1e-9, every=None):
         The integrator at the final time.
     """
     integ = TrapezoidalIntegrator(mechanism.kinematics, np.atleast_1d(np.asarray(z0, float)),
-                                  np.atleast_1d(np.asarray(zd0, float)), dt, tol=tol)
+                                  np.atleast_1d(np.asarray(zd0, float)), dt,
+                                  **({} if acceleration_tol is None else {"acceleration_tol": acceleration_tol}))
     for _ in range(steps):
         integ.step()
         if every is not None:
@@ -267,7 +268,7 @@ def test_trapezoidal_rule_is_second_order():
     mech = pendulum(LENGTH, MASS, 0.0, G)
 
     def final(dt):
-        integ = simulate(mech, 0.0, 0.0, dt, int(round(t_end / dt)), tol=1e-12)
+        integ = simulate(mech, 0.0, 0.0, dt, int(round(t_end / dt)), acceleration_tol=1e-6)
         assert integ.t == pytest.approx(t_end)
         return np.array([integ.z[0], integ.zd[0]])
 

@@ -23,7 +23,7 @@ EX, EY, EZ = np.eye(3)
 
 def _truth(steps: int):
     """The four-bar released at THETA0 (same model, exact sensors), as in test_ekf_observer."""
-    integ = TrapezoidalIntegrator(four_bar().kinematics, np.array([THETA0]), np.array([0.0]), DT, tol=1e-10)
+    integ = TrapezoidalIntegrator(four_bar().kinematics, np.array([THETA0]), np.array([0.0]), DT, acceleration_tol=1e-6)
     out = [(integ.t, integ.z.copy(), integ.zd.copy())]
     for _ in range(steps):
         integ.step()
@@ -33,7 +33,7 @@ def _truth(steps: int):
 
 def _observer(cls=UnscentedObserver, z0=THETA0, w0=0.0, **kw):
     return cls(four_bar().kinematics, np.array([z0]), np.array([w0]), DT, theta=THETA, xi=XI, p0=P0,
-               tol=1e-10, **kw)
+               acceleration_tol=1e-6, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +88,7 @@ def test_on_a_linear_model_the_ukf_is_the_discrete_kalman_filter():
     a = np.array([[0.0, 1.0], [-STIFFNESS / MASS, -DAMPING / MASS]])
     f = np.linalg.solve(np.eye(2) - 0.5 * DT * a, np.eye(2) + 0.5 * DT * a)
     x0 = np.array([0.1, 0.0])
-    obs = UnscentedObserver(_slider(), x0[:1], x0[1:], DT, THETA, XI, P0, tol=1e-12)
+    obs = UnscentedObserver(_slider(), x0[:1], x0[1:], DT, THETA, XI, P0, acceleration_tol=1e-8)
     kf = KalmanFilter(dim_x=2, dim_z=1)
     kf.F, kf.H, kf.Q, kf.R, kf.x, kf.P = f, np.array([[1.0, 0.0]]), THETA * DT, XI / DT, x0.copy(), P0.copy()
     rng = np.random.default_rng(7)
@@ -184,8 +184,7 @@ def test_missing_sample_is_a_predict_only_step(truth):
 
 @pytest.mark.parametrize("t_offset, y, message", [
     (0.0, np.array([1.0, 2.0]), r"shape \(2,\)"),
-    (0.0, np.array([np.nan]), r"non-finite channels \[0\]"),
-    (0.0, np.array([np.inf]), r"non-finite channels \[0\]"),
+    (0.0, np.array([[1.0]]), r"shape \(1, 1\)"),
     (-2e-3, np.array([1.0]), "time stamps must increase"),
     (5e-3, np.array([1.0]), r"t = 0.006 s: expected the next sample"),
 ])
@@ -218,3 +217,6 @@ def test_a_failing_sigma_point_names_the_time(monkeypatch):
         obs.update(DT, np.array([THETA0]))
     assert issubclass(SigmaPointError, NewtonError)
     assert obs.t == 0.0 and np.all(np.isfinite(obs.p))
+    # atomic: the failed update left the estimate and P exactly as they were
+    np.testing.assert_array_equal(obs.p, P0)
+    np.testing.assert_array_equal(obs.filter.x, np.array([THETA0, 0.0]))
