@@ -36,13 +36,17 @@ Robustness (see :mod:`observer.filter_interface` for what every update guarantee
   ``S = C P- C^T + Xi / dt``, ``P- = F P F^T + Q_d`` the Lyapunov flow over the step
   (``Xi / dt`` is the per-sample variance of a sensor whose intensity is ``Xi``).
   Channels beyond the gate are left out of this step.
-* Correction limit: where ``|K1 Delta|`` or ``|K2 Delta|`` at the prediction would exceed
-  ``max_correction_rate`` or ``max_correction_acceleration`` (a start far from the
-  truth, with P0 large and the gain on precise sensors huge), the measurement
-  covariance of the step is inflated by ``1 / s`` with the largest ``s <= 1`` that
-  keeps them within the limits. The state and P then take the same, smaller, part of
-  the measurement, so P stays consistent with the error that is left and the gate does
-  not lock the correct channels out afterwards.
+* Correction limit. The trapezoidal rule on ``dz/dt = w - K1 Delta`` multiplies an error
+  in z by ``(1 - K1 dt/2) / (1 + K1 dt/2)`` per step: for ``K1 dt >> 2`` (P large, the
+  sensors precise: a start far from the truth) that is close to -1, the error rings
+  from side to side for hundreds of steps while the exact Riccati flow has already
+  collapsed P, and the gate then rejects correct samples. So the measurement covariance
+  of a step is inflated by ``1 / s``, with the largest ``s <= 1`` for which
+  ``||K1 C1||_inf dt <= 2`` (at most the whole innovation is corrected in a step, no
+  overshoot), ``|K1 Delta| <= max_correction_rate`` and
+  ``|K2 Delta| <= max_correction_acceleration`` at the prediction. The state and P then
+  take the same, smaller, part of the measurement, so P stays consistent with the error
+  that is left.
 * Atomic update: the step is computed on copies; a step whose Newton-Raphson fails with
   the measurement is retried as a predict-only step (K = 0, P by the Lyapunov flow) and
   says so; only a model that cannot step even without the measurement raises
@@ -132,7 +136,9 @@ class EKFObserver:
         The limit is a cap, not a cost: a step converges in 1-3 iterations, but after a
         jump in the sensors at standstill (a 1 mrad yaw outlier) the tires sit on the
         friction ellipse's kink, where the refreshed tangent makes Newton cycle and only
-        the stale one converges, linearly, in about 17 iterations.
+        the stale one converges, linearly, in about 17 iterations; from a start 1 m/s too
+        fast, 5 cm high and 2 deg of roll off, one step of the first few needed more
+        than 30.
     fd_step
         Step of the forward differences of the applied forces (``jacobian="eq10"``).
     jacobian
@@ -144,6 +150,9 @@ class EKFObserver:
         less than 1e-4 m from one linearized at every step.
     gate
         The per-channel chi-square gate on the innovations.
+    max_gain_step
+        Limit on ``||K1 C1||_inf dt`` (module docstring); 2 corrects at most the whole
+        innovation in one step.
     max_correction_rate, max_correction_acceleration
         Limits on ``|K1 Delta|`` (z units per second) and ``|K2 Delta|`` (per second
         squared) at the prediction (module docstring); no limit by default, since they
@@ -161,13 +170,14 @@ class EKFObserver:
     p0: np.ndarray
     t0: float = 0.0
     acceleration_tol: float = DEFAULT_ACCELERATION_TOL
-    max_iter: int = 30
+    max_iter: int = 60
     fd_step: float = 1e-7
     jacobian: str = "finite-difference"
     refresh_every: int = 20
     gate: InnovationGate = InnovationGate()
     max_correction_rate: float = np.inf
     max_correction_acceleration: float = np.inf
+    max_gain_step: float = 2.0
     names: Sequence[str] | None = None
     counters: dict[str, int] = field(default_factory=lambda: {
         "steps": 0, "newton_iterations": 0, "residual_evaluations": 0, "tangent_evaluations": 0,
@@ -328,13 +338,15 @@ class EKFObserver:
         delta = prior.z[used] - y[used]
         blocks = self._blocks
         scale = 1.0
-        for _ in range(3):   # the gain grows a little as P shrinks less: check again
+        for _ in range(4):   # the gain grows a little as P shrinks less: check again
             p_new = riccati_step(self.p, blocks.a, c, self.theta, xi / scale, self.dt, blocks.transition)
             gain = kalman_gain(p_new, c, xi / scale)
-            rate = np.max(np.abs(gain[:ni] @ delta)) / self.max_correction_rate
-            acc = np.max(np.abs(gain[ni:] @ delta)) / self.max_correction_acceleration
-            excess = max(rate, acc)
-            if excess <= 1.0 + 1e-9:
+            excess = max(
+                self.dt * np.max(np.sum(np.abs(gain[:ni]), axis=1)) / self.max_gain_step,   # ||K1 C1|| dt
+                np.max(np.abs(gain[:ni] @ delta)) / self.max_correction_rate,
+                np.max(np.abs(gain[ni:] @ delta)) / self.max_correction_acceleration,
+            )
+            if excess <= 1.0 + 1e-6:
                 break
             scale /= excess
         return p_new, gain, scale

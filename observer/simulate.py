@@ -134,10 +134,11 @@ OBSERVER_FORMULATIONS = ("n_i", "2n_i")
 
 #: the car observer's limits on the correction terms of Eq. (13) at the prediction,
 #: |K1 Delta| in m/s (rad/s for the angles) and |K2 Delta| in m/s^2: far above what the
-#: sensor noise asks for once P has settled, and what lets the observer converge from a
-#: start 5 cm high, 2 deg of roll off and 1 m/s too fast (without them, or with 10 times
-#: more, the first corrections throw the suspensions about and the run fails within
-#: 0.1 s; studies.sensor_faults, case wrong_start)
+#: sensor noise asks for once P has settled; with the gain-step limit of the EKF they let
+#: the observer converge from a start 5 cm high, 2 deg of roll off and 1 m/s too fast
+#: (studies.sensor_faults, case wrong_start). Without any limit, or with limits 10 times
+#: larger, the first corrections threw the suspensions about and the run failed within
+#: 0.1 s.
 CAR_MAX_CORRECTION_RATE = 10.0
 CAR_MAX_CORRECTION_ACCELERATION = 500.0
 

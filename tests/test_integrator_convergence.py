@@ -1,0 +1,96 @@
+"""The trapezoidal rule's error falls at second order down to small steps at default settings.
+
+The Newton-Raphson of each step stops on the leftover in the accelerations
+(:func:`observer.integrator.position_tolerance`), not on a fixed correction in z: with a
+fixed |dz| < 1e-9 the leftover in the accelerations is 4 |dz| / dt^2, and the four-bar's
+error at 10 s grew from 4.5e-4 rad at 1 ms to 0.027 rad at 0.5 ms and 11.5 rad at
+0.25 ms. The reference is an independent integrator: scipy's DOP853 at rtol 1e-13 on
+Eq. (6), ``zdd = Mbar^{-1} Qbar``.
+"""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from observer.integrator import ROUNDOFF, TrapezoidalIntegrator, newton, position_tolerance
+from observer.mechanisms import four_bar
+
+THETA0 = np.pi / 2
+DTS = (5e-3, 1e-3, 5e-4, 2.5e-4)
+
+
+def _reference(t_end: float) -> np.ndarray:
+    kin = four_bar(spring=False).kinematics
+    seed = [kin.system.coordinates.initial_vector()]
+
+    def f(t, x):
+        state = kin.kinematics(seed[0], x[:1], x[1:], t)
+        seed[0] = state.q
+        return np.concatenate([x[1:], kin.accelerations(state)])
+
+    return solve_ivp(f, (0.0, t_end), [THETA0, 0.0], method="DOP853", rtol=1e-13, atol=1e-13).y[:, -1]
+
+
+def _errors(t_end: float) -> np.ndarray:
+    ref = _reference(t_end)
+    errors = []
+    for dt in DTS:
+        integ = TrapezoidalIntegrator(four_bar(spring=False).kinematics, np.array([THETA0]), np.array([0.0]), dt)
+        for _ in range(int(round(t_end / dt))):
+            integ.step()
+        assert integ.t == pytest.approx(t_end)
+        errors.append(abs(integ.z[0] - ref[0]))
+    return np.array(errors)
+
+
+def _orders(errors: np.ndarray) -> np.ndarray:
+    return np.log(errors[:-1] / errors[1:]) / np.log(np.array(DTS[:-1]) / np.array(DTS[1:]))
+
+
+def test_four_bar_without_spring_converges_at_second_order_over_one_second():
+    """Measured: errors 1.4e-4, 5.5e-6, 1.4e-6, 3.5e-7 rad over 2 s; orders 2.00, 1.98, 1.99."""
+    errors = _errors(1.0)
+    orders = _orders(errors)
+    assert np.all((orders > 1.8) & (orders < 2.2)), (errors, orders)
+
+
+@pytest.mark.slow
+def test_four_bar_without_spring_converges_at_second_order_over_ten_seconds():
+    """The issue's case. Measured: 4.7e-3, 2.3e-4, 5.8e-5, 1.5e-5 rad; orders 1.88, 1.96, 1.98."""
+    errors = _errors(10.0)
+    orders = _orders(errors)
+    assert np.all((orders > 1.8) & (orders < 2.2)), (errors, orders)
+
+
+def test_position_tolerance_is_the_acceleration_tolerance_over_4_dt2_with_a_roundoff_floor():
+    z = np.array([0.0, 1.0, 1e6])
+    tol = position_tolerance(1e-4, 1e-3, z)
+    np.testing.assert_allclose(tol[:2], 0.25e-4 * 1e-6)
+    assert tol[2] == pytest.approx(ROUNDOFF * 1e6)
+
+
+def test_newton_stops_on_the_estimated_leftover_not_on_the_last_correction():
+    """A linear problem solved with a tangent 10 % off: the iteration contracts by 0.1, and
+    the error left after a correction dx is about 0.1/0.9 |dx|. The rule stops as soon as
+    that estimate is within tol, one iteration before |dx| itself is, and the true error
+    is then within tol."""
+    a = np.array([[2.0, 0.3], [0.1, 1.0]])
+    b = np.array([1.0, -2.0])
+    exact = np.linalg.solve(a, b)
+    tangent = np.linalg.inv(1.1 * a)          # e_{k+1} = (1 - 1/1.1) e_k: rate 0.0909
+    tol = 1e-9
+    converged, iterations, x = newton(lambda x: a @ x - b, lambda r: tangent @ r, np.zeros(2), tol, 20)
+    assert converged
+    assert np.max(np.abs(x - exact)) < tol
+    # the last correction was not yet within tol: the estimate allowed stopping earlier
+    previous = np.zeros(2)
+    for _ in range(iterations - 1):
+        previous = previous + tangent @ -(a @ previous - b)
+    last_correction = np.max(np.abs(x - previous))
+    assert last_correction > tol
+
+
+def test_newton_gives_up_on_a_diverging_tangent():
+    a = np.eye(2)
+    converged, iterations, _ = newton(lambda x: a @ x - 1.0, lambda r: -3.0 * r, np.zeros(2), 1e-9, 20)
+    assert not converged and iterations == 2
