@@ -136,7 +136,11 @@ class TrapezoidalIntegrator:
         Newton tolerance on the leftover in the accelerations (m/s^2, rad/s^2), turned
         into one on the position correction by :func:`position_tolerance`.
     max_iter
-        Newton iterations per try; a try that stalls refreshes the tangent once.
+        Newton iterations per try, a cap and not a cost (1-3 is usual); a try that stalls
+        (a correction, in units of the tolerance, shrinking by less than 0.8) refreshes the
+        tangent once. Where the tires sit on the friction ellipse's kink at standstill the
+        iteration contracts only linearly (a UKF sigma point 0.05 rad/s of wheel spin off
+        the mean needed more than 12).
     fd_step
         Step of the forward differences of the applied forces in the tangent.
     """
@@ -147,7 +151,7 @@ class TrapezoidalIntegrator:
     dt: float
     t0: float = 0.0
     acceleration_tol: float = DEFAULT_ACCELERATION_TOL
-    max_iter: int = 12
+    max_iter: int = 60
     fd_step: float = 1e-7
     counters: dict[str, int] = field(default_factory=lambda: {
         "steps": 0, "newton_iterations": 0, "residual_evaluations": 0,
@@ -236,7 +240,8 @@ class TrapezoidalIntegrator:
             if self._stiffness is None or attempt == 1:
                 trial, _, _ = self._kinematics_at(z_pred, t_new)
                 self._stiffness = self._stiffness_damping(trial)
-            converged, iterations, z = newton(residual, self._solve_tangent, z_pred, tol, self.max_iter)
+            converged, iterations, z = newton(residual, self._solve_tangent, z_pred, tol, self.max_iter,
+                                              contraction_limit=0.8)
             self.counters["newton_iterations"] += iterations
             if converged:
                 break

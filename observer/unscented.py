@@ -175,7 +175,7 @@ class UnscentedObserver:
     beta: float = 2.0
     kappa: float = 0.0
     acceleration_tol: float = DEFAULT_ACCELERATION_TOL
-    max_iter: int = 12
+    max_iter: int = 60
     fd_step: float = 1e-7
     gate: InnovationGate = InnovationGate()
     names: Sequence[str] | None = None

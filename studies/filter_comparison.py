@@ -69,7 +69,7 @@ FOUR_BAR_START_ERROR = (0.15, 1.0)         # initial estimate minus truth: rad, 
 FOUR_BAR_THETA = np.diag([1e-8, 1e-2])
 FOUR_BAR_XI = np.array([[1e-6]])
 FOUR_BAR_P0 = np.diag([1e-2, 1.0])
-OBSERVER_TOL = 1e-10
+OBSERVER_ACCELERATION_TOL = 1e-6   # Newton tolerance on the accelerations' leftover, rad/s^2
 
 
 @dataclass(frozen=True)
@@ -149,7 +149,7 @@ def _comparison(tracks: dict[str, Track]) -> dict:
 def four_bar_truth(dt: float, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The four-bar released at rest (the exact model): times, z and w at t_1 .. t_steps."""
     integ = TrapezoidalIntegrator(four_bar().kinematics, np.array([FOUR_BAR_THETA0]), np.zeros(1), dt,
-                                  tol=OBSERVER_TOL)
+                                  acceleration_tol=OBSERVER_ACCELERATION_TOL)
     out = np.empty((steps, 3))
     for k in range(steps):
         integ.step()
@@ -160,7 +160,8 @@ def four_bar_truth(dt: float, steps: int) -> tuple[np.ndarray, np.ndarray, np.nd
 def _four_bar_observer(name: str, dt: float, alpha: float):
     z0 = np.array([FOUR_BAR_THETA0 + FOUR_BAR_START_ERROR[0]])
     w0 = np.array([FOUR_BAR_START_ERROR[1]])
-    common = {"theta": FOUR_BAR_THETA, "xi": FOUR_BAR_XI, "p0": FOUR_BAR_P0, "tol": OBSERVER_TOL}
+    common = {"theta": FOUR_BAR_THETA, "xi": FOUR_BAR_XI, "p0": FOUR_BAR_P0,
+              "acceleration_tol": OBSERVER_ACCELERATION_TOL}
     if name == "ekf":
         return EKFObserver(four_bar().kinematics, z0, w0, dt, **common)
     return UnscentedObserver(four_bar().kinematics, z0, w0, dt, alpha=alpha, **common)
