@@ -65,19 +65,38 @@ def test_flows_are_exact():
 
 
 def test_stable_and_positive_definite_for_a_stiff_system():
-    """Explicit Euler on the Riccati equation diverges here at 1 ms; the split step does not."""
+    """A mode of -5000 1/s at 1 ms (explicit Euler on the Riccati equation diverges there):
+    the split step stays symmetric positive definite at every step and settles on the
+    Kalman-Bucy covariance of the continuous algebraic Riccati equation."""
     a = np.diag([-5000.0, -1.0])
     c = np.eye(2)
     theta, xi = np.eye(2), np.eye(2) * 1e-3
     p = np.eye(2)
-    for _ in range(200):
+    for _ in range(2000):
         p = riccati_step(p, a, c, theta, xi, 1e-3)
         check_covariance("P", p)
-    p_euler = np.eye(2)
-    with np.errstate(over="ignore", invalid="ignore"):
-        for _ in range(200):
-            p_euler = p_euler + 1e-3 * (a @ p_euler + p_euler @ a.T - p_euler @ c.T @ la.inv(xi) @ c @ p_euler + theta)
-    assert not np.all(np.isfinite(p_euler)) or np.abs(p_euler).max() > 1e6
+    p_are = la.solve_continuous_are(a.T, c.T, theta, xi)
+    # O(dt^2) splitting error on the stiff mode (a dt = 5): measured 1.4e-3 relative
+    np.testing.assert_allclose(p, p_are, rtol=5e-3)
+
+
+def test_semidefinite_process_noise_reaches_a_definite_p():
+    """Theta = diag(0, q) (only the acceleration is uncertain), P0 singular: P is positive
+    semi-definite at the start and definite after a step, and the steady state is the
+    continuous ARE's."""
+    a, c, _, xi = _system()
+    theta = np.diag([0.0, 1e-2])
+    assert check_covariance("Theta", theta, 2, semidefinite=True) is not None
+    with pytest.raises(CovarianceError, match="^Theta is not positive definite"):
+        check_covariance("Theta", theta, 2)
+    with pytest.raises(CovarianceError, match="^Theta is not positive semi-definite"):
+        check_covariance("Theta", np.diag([-1e-3, 1e-2]), 2, semidefinite=True)
+    p = np.diag([1e-4, 0.0])
+    p = riccati_step(p, a, c, theta, xi, 1e-3)
+    assert np.linalg.eigvalsh(p).min() > 0.0
+    for _ in range(5000):
+        p = riccati_step(p, a, c, theta, xi, 1e-3)
+    np.testing.assert_allclose(p, la.solve_continuous_are(a.T, c.T, theta, xi), rtol=5e-3)
 
 
 @pytest.mark.parametrize("bad, message", [
@@ -87,5 +106,5 @@ def test_stable_and_positive_definite_for_a_stiff_system():
     (np.eye(3), "size 2"),
 ])
 def test_bad_covariances_are_named(bad, message):
-    with pytest.raises(CovarianceError, match=f"Xi .*{message}|Xi {message}|{message}"):
+    with pytest.raises(CovarianceError, match=f"^Xi .*{message}"):
         check_covariance("Xi", bad, 2)
