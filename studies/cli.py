@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
 from collections.abc import Callable
 
+from studies import _interrupted_while_importing
 from studies.outputs import OutputError
 from vehicle.maneuver import ManeuverError
 from vehicle.parameters import ParameterError
@@ -95,6 +97,8 @@ def run_main(
 
     ``parse_args`` may exit (argparse's errors and ``--help``): its exit code is returned.
     """
+    if signal.getsignal(signal.SIGINT) is _interrupted_while_importing:
+        signal.signal(signal.SIGINT, signal.default_int_handler)   # the imports are done
     try:
         try:
             args = parse_args(argv)

@@ -136,3 +136,25 @@ def test_ctrl_c_exits_130_with_a_plain_message(tmp_path):
     assert stderr.strip().splitlines()[-1] == "studies.prototype: interrupted"
     assert "Traceback" not in stderr and "USER FUNCTION" not in stderr and "FAILED" not in stdout
     assert not out.exists()
+
+
+def test_ctrl_c_while_importing_exits_130_with_a_plain_message():
+    """SIGINT before the study's imports are done (numpy, Exudyn, matplotlib): no traceback."""
+    proc = subprocess.Popen([sys.executable, "-m", "studies.prototype", "--t-end", "0.01", "--out", "/nonexistent/x"],
+                            cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    maps = Path(f"/proc/{proc.pid}/maps")
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:      # numpy is in, matplotlib not yet
+        try:
+            text = maps.read_text()
+        except OSError:
+            break
+        if "numpy" in text:
+            break
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 130, stderr
+    assert stderr.strip().splitlines()[-1] == "studies.prototype: interrupted"
+    assert "Traceback" not in stderr
