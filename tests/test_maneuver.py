@@ -4,6 +4,7 @@ import re
 
 import numpy as np
 import pytest
+from table_edits import renamed
 
 from vehicle.maneuver import ManeuverError, SmoothProfile, load_maneuver, maneuver_from_dict
 from vehicle.parameters import load_parameters
@@ -101,15 +102,6 @@ def test_every_number_is_an_int_or_a_float(change, message):
         maneuver_from_dict(data)
 
 
-def _renamed(data: dict, path: str, new: str) -> dict:
-    *parents, leaf = path.split(".")
-    node = data
-    for key in parents:
-        node = node[key]
-    node[new] = node.pop(leaf)
-    return data
-
-
 @pytest.mark.parametrize(
     "path, new, message",
     [
@@ -125,7 +117,7 @@ def test_unknown_key_is_named_with_the_closest_known_key(path, new, message):
     data = _base()
     data["course"] = {"start_x_m": 150.0}
     with pytest.raises(ManeuverError, match=re.escape(message)):
-        maneuver_from_dict(_renamed(data, path, new))
+        maneuver_from_dict(renamed(data, path, new))
 
 
 def test_unknown_key_without_a_close_one_lists_the_known_keys():

@@ -6,6 +6,7 @@ import tomllib
 
 import numpy as np
 import pytest
+from table_edits import renamed
 
 from vehicle.corner_kinematics import solve_corner
 from vehicle.parameters import (
@@ -145,16 +146,6 @@ def test_numbers_may_be_toml_integers(raw):
 # --------------------------------------------------------------------------------------
 # Unknown keys: named, with the closest known key
 # --------------------------------------------------------------------------------------
-def _renamed(raw: dict, path: str, new: str) -> dict:
-    data = copy.deepcopy(raw)
-    *parents, leaf = path.split(".")
-    node = data
-    for key in parents:
-        node = node[key]
-    node[new] = node.pop(leaf)
-    return data
-
-
 @pytest.mark.parametrize(
     "path, new, message",
     [
@@ -171,7 +162,7 @@ def _renamed(raw: dict, path: str, new: str) -> dict:
 )
 def test_unknown_key_is_named_with_the_closest_known_key(raw, path, new, message):
     with pytest.raises(ParameterError, match=re.escape(message)):
-        parameters_from_dict(_renamed(raw, path, new))
+        parameters_from_dict(renamed(raw, path, new))
 
 
 def test_unknown_key_beside_the_right_one_is_named_with_it(raw):
@@ -190,7 +181,7 @@ def test_unknown_key_without_a_close_one_lists_the_known_keys(raw):
 
 
 def test_several_unknown_keys_are_named_together(raw):
-    data = _renamed(_renamed(raw, "rack.mass_kg", "mass_g"), "rack.travel_m", "travel_mm")
+    data = renamed(renamed(raw, "rack.mass_kg", "mass_g"), "rack.travel_m", "travel_mm")
     with pytest.raises(ParameterError, match=re.escape(
         "unknown keys 'rack.mass_g' (did you mean 'rack.mass_kg'?), "
         "'rack.travel_mm' (did you mean 'rack.travel_m'?)"
