@@ -48,7 +48,7 @@ def _orders(errors: np.ndarray) -> np.ndarray:
 
 
 def test_four_bar_without_spring_converges_at_second_order_over_one_second():
-    """Measured: errors 1.4e-4, 5.5e-6, 1.4e-6, 3.5e-7 rad over 2 s; orders 2.00, 1.98, 1.99."""
+    """Measured: errors 8.3e-5, 3.3e-6, 8.3e-7, 2.1e-7 rad; orders 2.000, 2.000, 2.001."""
     errors = _errors(1.0)
     orders = _orders(errors)
     assert np.all((orders > 1.8) & (orders < 2.2)), (errors, orders)
