@@ -41,16 +41,17 @@ Robustness (see :mod:`observer.filter_interface` for what every update guarantee
   sensors precise: a start far from the truth) that is close to -1, the error rings
   from side to side for hundreds of steps while the exact Riccati flow has already
   collapsed P, and the gate then rejects correct samples. So the measurement covariance
-  of a step is inflated by ``1 / s``, with the largest ``s <= 1`` for which
-  ``||K1 C1||_inf dt <= 2`` (at most the whole innovation is corrected in a step, no
-  overshoot), ``|K1 Delta| <= max_correction_rate`` and
+  of a step is inflated by ``1 / s``, with the largest ``s <= 1`` for which the largest
+  eigenvalue of ``K1 C1`` times dt is at most 2 (at most the whole innovation is
+  corrected in a step, no overshoot), ``|K1 Delta| <= max_correction_rate`` and
   ``|K2 Delta| <= max_correction_acceleration`` at the prediction. The state and P then
   take the same, smaller, part of the measurement, so P stays consistent with the error
   that is left.
 * Atomic update: the step is computed on copies; a step whose Newton-Raphson fails with
   the measurement is retried as a predict-only step (K = 0, P by the Lyapunov flow) and
-  says so; only a model that cannot step even without the measurement raises
-  :class:`~observer.integrator.NewtonError`, and then nothing has changed.
+  says so; if that fails too, the model is stepped alone in 2, 4 or 8 substeps; only a
+  model that cannot step even so raises :class:`~observer.integrator.NewtonError`, and
+  then nothing has changed.
 """
 
 from __future__ import annotations
@@ -67,7 +68,8 @@ from observer.filter_interface import (
     Estimate, InnovationGate, MeasurementError, channel_names, check_measurement, innovation, one_blas_thread,
 )
 from observer.integrator import (
-    DEFAULT_ACCELERATION_TOL, ROUNDOFF, NewtonError, newton, position_tolerance, predict_positions,
+    DEFAULT_ACCELERATION_TOL, ROUNDOFF, NewtonError, TrapezoidalIntegrator, newton, position_tolerance,
+    predict_positions,
 )
 from observer.matrix_r import KinematicState, MatrixR, PositionProblemError
 from observer.riccati import (
@@ -111,6 +113,16 @@ class _Step(NamedTuple):
     blocks: Linearization     # refreshed when Newton-Raphson stalled
 
 
+def _largest_eigenvalue(c1k1: np.ndarray) -> float:
+    """Spectral radius of ``C1 K1`` (the nonzero eigenvalues of ``K1 C1``), real and
+    non-negative as those of ``P_A Xi_A^{-1}``; the row-sum bound first, which is enough
+    in the usual case."""
+    bound = float(np.max(np.sum(np.abs(c1k1), axis=1))) if c1k1.size else 0.0
+    if bound == 0.0:
+        return 0.0
+    return min(bound, float(np.max(np.abs(np.linalg.eigvals(c1k1)))))
+
+
 @dataclass
 class EKFObserver:
     """Continuous EKF observer at position level, size n_i (Eq. 19).
@@ -151,8 +163,8 @@ class EKFObserver:
     gate
         The per-channel chi-square gate on the innovations.
     max_gain_step
-        Limit on ``||K1 C1||_inf dt`` (module docstring); 2 corrects at most the whole
-        innovation in one step.
+        Limit on the largest eigenvalue of ``K1 C1`` times dt (module docstring); 2
+        corrects at most the whole innovation in one step.
     max_correction_rate, max_correction_acceleration
         Limits on ``|K1 Delta|`` (z units per second) and ``|K2 Delta|`` (per second
         squared) at the prediction (module docstring); no limit by default, since they
@@ -181,7 +193,8 @@ class EKFObserver:
     names: Sequence[str] | None = None
     counters: dict[str, int] = field(default_factory=lambda: {
         "steps": 0, "newton_iterations": 0, "residual_evaluations": 0, "tangent_evaluations": 0,
-        "predict_only_steps": 0, "rejected_channels": 0, "newton_failures": 0, "limited_corrections": 0})
+        "predict_only_steps": 0, "rejected_channels": 0, "newton_failures": 0, "limited_corrections": 0,
+        "substepped_predictions": 0})
 
     def __post_init__(self) -> None:
         ni = self.kinematics.n_independent
@@ -298,8 +311,9 @@ class EKFObserver:
             gain = np.zeros((2 * ni, 0))
             try:
                 step = self._step_impl(t, y, gain, np.empty(0, dtype=int), prior)
-            except (PositionProblemError, np.linalg.LinAlgError) as exc:
-                raise NewtonError(f"observer step to t = {t:.6f} s failed without the measurement too: {exc}") from exc
+            except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
+                step, substeps = self._substepped_prediction(t, exc)
+                notes.append(f"the predict-only step failed too ({exc}); it was made in {substeps} substeps")
         predict_only = gain.shape[1] == 0
         if predict_only and y is not None and not notes:
             notes.append("every channel rejected: predict-only step")
@@ -325,6 +339,32 @@ class EKFObserver:
             p_minus=self._blocks.transition.apply(self.p),
         )
 
+    def _substepped_prediction(self, t: float, first_error: Exception) -> tuple[_Step, int]:
+        """The model alone from the current estimate to ``t`` in 2, 4 or 8 trapezoidal substeps.
+
+        The last resort of an update: where even the predict-only step's Newton-Raphson
+        fails (the tires on the friction ellipse's kink at standstill, with noisy wheel
+        angles), a smaller step brings the prediction and the solution closer together.
+        Raises :class:`NewtonError`, naming t and the first failure, if 8 substeps fail too.
+        """
+        for substeps in (2, 4, 8):
+            integ = None
+            try:
+                integ = TrapezoidalIntegrator(self.kinematics, self.z, self.w, self.dt / substeps, t0=self.t,
+                                              acceleration_tol=self.acceleration_tol, max_iter=self.max_iter)
+                integ.restart(self.t, self.state, self.w)
+                for _ in range(substeps):
+                    integ.step()
+            except (NewtonError, PositionProblemError, np.linalg.LinAlgError):
+                continue
+            finally:
+                if integ is not None:
+                    self.counters["newton_iterations"] += integ.counters["newton_iterations"]
+            self.counters["substepped_predictions"] += 1
+            return _Step(integ.z, integ.zd, integ.zdd, integ.zd, integ.state, 0, self._blocks), substeps
+        raise NewtonError(f"observer step to t = {t:.6f} s failed without the measurement too, "
+                          f"also in 8 substeps: {first_error}") from first_error
+
     def _measurement(self, used: np.ndarray, y: np.ndarray, prior: _Prediction
                      ) -> tuple[np.ndarray, np.ndarray, float]:
         """P at the new instant and the gain for the channels ``used``, with the correction limit.
@@ -342,7 +382,7 @@ class EKFObserver:
             p_new = riccati_step(self.p, blocks.a, c, self.theta, xi / scale, self.dt, blocks.transition)
             gain = kalman_gain(p_new, c, xi / scale)
             excess = max(
-                self.dt * np.max(np.sum(np.abs(gain[:ni]), axis=1)) / self.max_gain_step,   # ||K1 C1|| dt
+                self.dt * _largest_eigenvalue(gain[used]) / self.max_gain_step,     # of K1 C1 = C1 K1
                 np.max(np.abs(gain[:ni] @ delta)) / self.max_correction_rate,
                 np.max(np.abs(gain[ni:] @ delta)) / self.max_correction_acceleration,
             )

@@ -210,3 +210,22 @@ def test_perturbed_start_keeps_the_wheels_on_the_road():
     with pytest.raises(ValueError, match="height_m"):
         perturbed_start(car, rest.z, height_m=np.nan)
     assert model_static_state(car) is not None
+
+
+def test_a_predict_only_step_that_fails_is_made_in_substeps(truth, monkeypatch):
+    """The last resort: the model alone, in 2, 4 or 8 substeps, from the same estimate."""
+    obs, ref = _observer(), _observer()
+    for t, z in truth[:5]:
+        obs.update(t, z)
+        ref.update(t, z)
+
+    def always_fails(self, t, y, gain, used, prior):
+        raise NewtonError("observer Newton-Raphson did not converge (test)")
+
+    monkeypatch.setattr(EKFObserver, "_step_impl", always_fails)
+    t, z = truth[5]
+    est = obs.update(t, z)
+    assert est.predict_only and "2 substeps" in est.notes[-1]
+    assert obs.counters["substepped_predictions"] == 1 and obs.t == t
+    # the model's own step from the same estimate, within the trapezoidal rule's error
+    assert abs(est.z[0] - ref.update(t, None).z[0]) < 1e-7
