@@ -42,8 +42,7 @@ Robustness (see :mod:`observer.filter_interface` for what every update guarantee
   from side to side for hundreds of steps while the exact Riccati flow has already
   collapsed P, and the gate then rejects correct samples. So the measurement covariance
   of a step is inflated by ``1 / s``, with the largest ``s <= 1`` for which the largest
-  eigenvalue of ``K1 C1`` times dt is at most 2 (at most the whole innovation is
-  corrected in a step, no overshoot), ``|K1 Delta| <= max_correction_rate`` and
+  eigenvalue of ``K1 C1`` times dt is at most ``max_gain_step`` (1: no overshoot), ``|K1 Delta| <= max_correction_rate`` and
   ``|K2 Delta| <= max_correction_acceleration`` at the prediction. The state and P then
   take the same, smaller, part of the measurement, so P stays consistent with the error
   that is left.
@@ -163,8 +162,12 @@ class EKFObserver:
     gate
         The per-channel chi-square gate on the innovations.
     max_gain_step
-        Limit on the largest eigenvalue of ``K1 C1`` times dt (module docstring); 2
-        corrects at most the whole innovation in one step.
+        Limit on the largest eigenvalue of ``K1 C1`` times dt (module docstring). In the
+        scalar picture an error is multiplied by ``(1 - x/2) / (1 + x/2)`` per step, 1/3 at
+        ``x = 1``: it shrinks without overshoot, with a margin for the couplings the
+        picture leaves out (at 2, the car's clean start overshot and the gate rejected the
+        four suspension channels at the third step). At the settled gain of the car
+        ``x`` is about 0.44, so the limit acts only while P is large.
     max_correction_rate, max_correction_acceleration
         Limits on ``|K1 Delta|`` (z units per second) and ``|K2 Delta|`` (per second
         squared) at the prediction (module docstring); no limit by default, since they
@@ -189,7 +192,7 @@ class EKFObserver:
     gate: InnovationGate = InnovationGate()
     max_correction_rate: float = np.inf
     max_correction_acceleration: float = np.inf
-    max_gain_step: float = 2.0
+    max_gain_step: float = 1.0
     names: Sequence[str] | None = None
     counters: dict[str, int] = field(default_factory=lambda: {
         "steps": 0, "newton_iterations": 0, "residual_evaluations": 0, "tangent_evaluations": 0,
