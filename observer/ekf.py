@@ -310,14 +310,13 @@ class EKFObserver:
                              "the step was made again without it (predict-only)")
                 self.counters["newton_failures"] += 1
         if step is None:
-            p_new, scale = prior.p_minus, 1.0
-            gain = np.zeros((2 * ni, 0))
+            used, p_new, scale = np.empty(0, dtype=int), prior.p_minus, 1.0
             try:
-                step = self._step_impl(t, y, gain, np.empty(0, dtype=int), prior)
+                step = self._step_impl(t, y, np.zeros((2 * ni, 0)), used, prior)
             except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
                 step, substeps = self._substepped_prediction(t, exc)
                 notes.append(f"the predict-only step failed too ({exc}); it was made in {substeps} substeps")
-        predict_only = gain.shape[1] == 0
+        predict_only = used.size == 0
         if predict_only and y is not None and not notes:
             notes.append("every channel rejected: predict-only step")
         if scale < 1.0:
