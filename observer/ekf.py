@@ -42,8 +42,9 @@ Robustness (see :mod:`observer.filter_interface` for what every update guarantee
   from side to side for hundreds of steps while the exact Riccati flow has already
   collapsed P, and the gate then rejects correct samples. So the measurement covariance
   of a step is inflated by ``1 / s``, with the largest ``s <= 1`` for which the largest
-  eigenvalue of ``K1 C1`` times dt is at most ``max_gain_step`` (1: no overshoot), ``|K1 Delta| <= max_correction_rate`` and
-  ``|K2 Delta| <= max_correction_acceleration`` at the prediction. The state and P then
+  eigenvalue of ``K1 C1`` times dt is at most ``max_gain_step`` (1: no overshoot),
+  ``|K1 Delta| <= max_correction_rate`` and ``|K2 Delta| <= max_correction_acceleration``
+  at the prediction. The state and P then
   take the same, smaller, part of the measurement, so P stays consistent with the error
   that is left.
 * Atomic update: the step is computed on copies; a step whose Newton-Raphson fails with
