@@ -407,21 +407,22 @@ class EKFObserver:
             self._blocks = self._linearization(step.state)
 
     @staticmethod
-    def _gains_on_z(gain: np.ndarray, used: np.ndarray, ni: int) -> tuple[np.ndarray, np.ndarray]:
-        """``K1 C1`` and ``K2 C1`` (n_i square) for ``C1 = I[used]``."""
-        k1c, k2c = np.zeros((ni, ni)), np.zeros((ni, ni))
+    def _correction_terms(gain: np.ndarray, used: np.ndarray, y: np.ndarray | None, ni: int
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``K1 C1``, ``K2 C1`` (n_i square) for ``C1 = I[used]``, and y on the used channels
+        (zero elsewhere), so that ``K C1 (z - y_full)`` is ``K Delta``."""
+        k1c, k2c, y_full = np.zeros((ni, ni)), np.zeros((ni, ni)), np.zeros(ni)
         k1c[:, used] = gain[:ni]
         k2c[:, used] = gain[ni:]
-        return k1c, k2c
+        if used.size:
+            y_full[used] = y[used]
+        return k1c, k2c, y_full
 
     def _step_impl(self, t: float, y: np.ndarray | None, gain: np.ndarray, used: np.ndarray,
                    prior: _Prediction) -> _Step:
         """Solve Eq. (19) for z at ``t`` with the gain of the channels ``used`` (none: predict-only)."""
         ni, dt = self.kinematics.n_independent, self.dt
-        k1c, k2c = self._gains_on_z(gain, used, ni)
-        y_full = np.zeros(ni)
-        if used.size:
-            y_full[used] = y[used]
+        k1c, k2c, y_full = self._correction_terms(gain, used, y, ni)
         tol = position_tolerance(self.acceleration_tol, dt, prior.z)
         evaluated: list[tuple[np.ndarray, KinematicState, np.ndarray]] = []   # the last trial point
 
@@ -486,10 +487,7 @@ class TwoSizeObserver(EKFObserver):
     def _step_impl(self, t: float, y: np.ndarray | None, gain: np.ndarray, used: np.ndarray,
                    prior: _Prediction) -> _Step:
         ni, dt = self.kinematics.n_independent, self.dt
-        k1c, k2c = self._gains_on_z(gain, used, ni)
-        y_full = np.zeros(ni)
-        if used.size:
-            y_full[used] = y[used]
+        k1c, k2c, y_full = self._correction_terms(gain, used, y, ni)
 
         def accel(z: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, KinematicState]:
             state = self.kinematics.kinematics(prior.q_guess, z, w, t)

@@ -60,13 +60,11 @@ trapezoidal step of the model, against one step (plus the Riccati equation) for 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
-
-from collections.abc import Sequence
 
 from observer.filter_interface import (
     Estimate, InnovationGate, channel_names, check_measurement, innovation, one_blas_thread,
