@@ -34,6 +34,41 @@ CHANNEL_UNITS: dict[str, str] = {
 }
 
 
+#: The sensors a car carries (issue 9), each a group of channels, as both engines define
+#: them (vehicle/prototype.py with Exudyn's sensors, observer/ in-house). Frames: the
+#: chassis axes are the chassis body's basis (x forward, y left, z up at design); the
+#: ground frame is the road's (z up). Mounting points are in the design frame
+#: (``params.sensors``).
+#:
+#: * ``accelerometer``: specific force at the IMU point, ``A^T (a_P - g)`` in chassis axes,
+#:   with ``g = (0, 0, -gravity)``: +gravity on z at rest (m/s^2);
+#: * ``gyro``: chassis angular velocity in chassis axes (rad/s);
+#: * ``wheel_speed``: spin rate of each wheel relative to its knuckle about the spin axis,
+#:   positive rolling forward, the rate of ``theta_*`` (rad/s);
+#: * ``steering``: rack displacement along the chassis y axis from its design position,
+#:   the achieved ``s(t)`` (m);
+#: * ``suspension``: the four spring-damper lengths (m);
+#: * ``gnss_position``, ``gnss_velocity``: position and velocity of the GNSS antenna point,
+#:   ground frame (m, m/s);
+#: * ``paper``: the 14 position-level channels above.
+SENSOR_CHANNELS: dict[str, tuple[str, ...]] = {
+    "accelerometer": ("accelerometer_x", "accelerometer_y", "accelerometer_z"),
+    "gyro": ("gyro_x", "gyro_y", "gyro_z"),
+    "wheel_speed": tuple(f"wheel_speed_{c}" for c in CORNERS),
+    "steering": ("rack",),
+    "suspension": tuple(f"d_{c}" for c in CORNERS),
+    "gnss_position": ("gnss_x", "gnss_y", "gnss_z"),
+    "gnss_velocity": ("gnss_vx", "gnss_vy", "gnss_vz"),
+    "paper": CHANNEL_NAMES,
+}
+
+#: unit of each sensor's channels
+SENSOR_UNITS: dict[str, str] = {
+    "accelerometer": "m/s^2", "gyro": "rad/s", "wheel_speed": "rad/s", "steering": "m",
+    "suspension": "m", "gnss_position": "m", "gnss_velocity": "m/s", "paper": "(per channel)",
+}
+
+
 def cardan_angles(rotation: np.ndarray) -> np.ndarray:
     """Roll, pitch, yaw (rad) of rotation matrices ``(N, 3, 3)``; yaw unwrapped."""
     a = np.asarray(rotation)
