@@ -319,3 +319,69 @@ def test_a_little_off_degenerate_is_accepted(raw):
     data = copy.deepcopy(raw)
     _rear_spring_normal_to_travel(-0.05)(data)
     assert parameters_from_dict(data).rear.spring_top_m != load_parameters().rear.spring_top_m
+
+
+# --------------------------------------------------------------------------------------
+# Sensors: mounting points (issue 9)
+# --------------------------------------------------------------------------------------
+def test_sensor_points_load_and_sit_where_the_file_says():
+    s = load_parameters().sensors
+    com = load_parameters().chassis.com_m
+    # the IMU on the tunnel near the CoM: within 0.1 m in x, on the symmetry plane, below it
+    assert abs(s.imu_m[0] - com[0]) < 0.1 and s.imu_m[1] == 0.0 and s.imu_m[2] < com[2]
+    # the antenna on the roof: 1.42 m above the road at design (ride height 0.3025 m)
+    assert s.gnss_antenna_m[2] + load_parameters().ride_height_m == pytest.approx(1.42)
+
+
+def test_model_variant_and_extra_mass_keep_the_sensors():
+    proto = load_parameters()
+    assert load_parameters(variant="model").sensors == proto.sensors
+    assert proto.with_extra_chassis_mass(50.0).sensors == proto.sensors
+
+
+@pytest.mark.parametrize(
+    "path, value, delete, message",
+    [
+        ("sensors", None, True, "missing key 'sensors'"),
+        ("sensors.imu_m", None, True, "missing key 'sensors.imu_m'"),
+        ("sensors.imu_m", [-1.05, 0.0], False, "'sensors.imu_m' must be an array of shape (3,), got 2 entries"),
+        ("sensors.gnss_antenna_m", [-2.2, True, 1.1], False, "'sensors.gnss_antenna_m[1]' must be a number, got True"),
+        ("sensors.imu_m", [-1.05, 0.0, float("inf")], False, "'sensors.imu_m[2]' must be finite"),
+        ("sensors", 1.0, False, "'sensors' must be a table, got 1.0"),
+        # outside the outline: given in mm, on the road's other side, above the roof, beyond a bumper
+        ("sensors.imu_m", [-1050.0, 0.0, 97.5], False,
+         "'sensors.imu_m' = (-1050.0, 0.0, 97.5) lies outside the car: x = -1050.0 m is not between "
+         "-3.8100 and 0.9550 m"),
+        ("sensors.imu_m", [-1.05, 0.95, 0.0975], False, "y = 0.95 m is not between -0.9100 and 0.9100 m"),
+        ("sensors.gnss_antenna_m", [-2.2, 0.0, 1.47], False,
+         "'sensors.gnss_antenna_m' = (-2.2, 0.0, 1.47) lies outside the car: z = 1.47 m is not between "
+         "-0.3025 and 1.1675 m"),
+        ("sensors.imu_m", [-1.05, 0.0, -0.31], False, "z = -0.31 m is not between -0.3025"),
+        ("sensors.gnss_antenna_m", [0.96, 0.0, 0.5], False, "x = 0.96 m is not between -3.8100 and 0.9550 m"),
+        ("vehicle.overall_height_m", None, True, "missing key 'vehicle.overall_height_m'"),
+    ],
+)
+def test_sensor_errors_name_the_dotted_key(raw, path, value, delete, message):
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        parameters_from_dict(_with(raw, path, value, delete))
+
+
+@pytest.mark.parametrize(
+    "path, new, message",
+    [
+        ("sensors.imu_m", "imu_mm", "unknown key 'sensors.imu_mm' (did you mean 'sensors.imu_m'?)"),
+        ("sensors.gnss_antenna_m", "gps_antenna_m",
+         "unknown key 'sensors.gps_antenna_m' (did you mean 'sensors.gnss_antenna_m'?)"),
+        ("sensors", "sensor", "unknown key 'sensor' (did you mean 'sensors'?)"),
+    ],
+)
+def test_unknown_sensor_key_is_named_with_the_closest(raw, path, new, message):
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        parameters_from_dict(renamed(raw, path, new))
+
+
+def test_a_sensor_point_on_the_outline_is_accepted(raw):
+    p = load_parameters()
+    roof = p.overall_height_m - p.ride_height_m
+    data = _with(raw, "sensors.gnss_antenna_m", [p.front_overhang_m, -0.5 * p.overall_width_m, roof])
+    assert parameters_from_dict(data).sensors.gnss_antenna_m[2] == pytest.approx(roof)

@@ -17,6 +17,10 @@ whose chassis end is not above its knuckle end, a spin axis not pointing to the 
 a corner whose constraints are dependent at design, give the wheel centre no vertical
 travel, or leave the spring length unchanged by it (a Plücker-line check of the
 constraint Jacobian, :func:`_check_guidance`).
+
+The sensors' mounting points (``[sensors]``, :class:`SensorData`) must lie inside the
+car's bounding box at design, from bumper to bumper, side to side and road to roof
+(:func:`_check_inside_outline`).
 """
 
 from __future__ import annotations
@@ -167,6 +171,21 @@ class TireData:
 
 
 @dataclass(frozen=True)
+class SensorData:
+    """Where the car's sensors sit (design frame, m), ``[sensors]`` of the parameter file.
+
+    The measured quantities themselves are defined in
+    :data:`vehicle.measurements.SENSOR_CHANNELS`: the accelerometer and the gyro are the
+    IMU at ``imu_m`` (chassis-fixed), ``gnss_position`` and ``gnss_velocity`` the GNSS
+    antenna's phase centre at ``gnss_antenna_m`` (chassis-fixed). Both points lie inside
+    the car's outline (:func:`_check_inside_outline`).
+    """
+
+    imu_m: Vector3
+    gnss_antenna_m: Vector3
+
+
+@dataclass(frozen=True)
 class VehicleParameters:
     """Everything both engines need to build the car."""
 
@@ -176,6 +195,7 @@ class VehicleParameters:
     track_rear_m: float
     overall_length_m: float
     overall_width_m: float
+    overall_height_m: float
     front_overhang_m: float
     ride_height_m: float
     gravity_m_per_s2: float
@@ -185,6 +205,7 @@ class VehicleParameters:
     front: McPhersonData
     rear: MultiLinkData
     tire: TireData
+    sensors: SensorData
     source: str = ""
 
     @property
@@ -220,10 +241,11 @@ class VehicleParameters:
 # --------------------------------------------------------------------------------------
 # Loading and validation
 # --------------------------------------------------------------------------------------
-_ROOT_KEYS = ("vehicle", "chassis", "rack", "front", "rear", "tire")
+_ROOT_KEYS = ("vehicle", "chassis", "rack", "front", "rear", "tire", "sensors")
 _VEHICLE_KEYS = (
     "name", "wheelbase_m", "track_front_m", "track_rear_m", "overall_length_m",
-    "overall_width_m", "front_overhang_m", "ride_height_m", "gravity_m_per_s2",
+    "overall_width_m", "overall_height_m", "front_overhang_m", "ride_height_m",
+    "gravity_m_per_s2",
 )
 _RIGID_BODY_KEYS = ("mass_kg", "com_m", "inertia_kg_m2")
 _CHASSIS_KEYS = (*_RIGID_BODY_KEYS, "p1_m")
@@ -246,6 +268,8 @@ _TIRE_KEYS = (
     "friction_longitudinal", "friction_lateral", "rolling_resistance",
     "slip_regularization_speed_m_per_s", "rolling_resistance_smoothing_m_per_s",
 )
+_SENSOR_POINTS = ("imu_m", "gnss_antenna_m")
+_SENSORS_KEYS = _SENSOR_POINTS
 
 
 class _Table:
@@ -614,6 +638,41 @@ def _tire(t: _Table) -> TireData:
     return tire
 
 
+def _sensors(t: _Table) -> SensorData:
+    data = SensorData(**{name: t.vector3(name) for name in _SENSOR_POINTS})
+    t.finish()
+    return data
+
+
+def _check_inside_outline(p: VehicleParameters) -> None:
+    """Each sensor point inside the car's bounding box at design, design frame.
+
+    The box: ``x`` from the rear bumper, ``front_overhang_m - overall_length_m``, to the
+    front bumper, ``front_overhang_m`` (the design frame's origin lies on the front axle);
+    ``|y| <= overall_width_m / 2``; ``z`` from the road, ``-ride_height_m``, to the roof,
+    ``overall_height_m - ride_height_m``. A box, not the body's shape: it catches a point
+    given in another frame or unit, or with a sign slip, not one in the wheel arch.
+    """
+    bounds = (
+        ("x", p.front_overhang_m - p.overall_length_m, p.front_overhang_m,
+         "'vehicle.front_overhang_m' - 'vehicle.overall_length_m' (rear bumper) and "
+         "'vehicle.front_overhang_m' (front bumper)"),
+        ("y", -0.5 * p.overall_width_m, 0.5 * p.overall_width_m,
+         "-/+ 'vehicle.overall_width_m' / 2"),
+        ("z", -p.ride_height_m, p.overall_height_m - p.ride_height_m,
+         "-'vehicle.ride_height_m' (the road) and 'vehicle.overall_height_m' - "
+         "'vehicle.ride_height_m' (the roof)"),
+    )
+    for name in _SENSOR_POINTS:
+        point = getattr(p.sensors, name)
+        for i, (axis, low, high, what) in enumerate(bounds):
+            if not low <= point[i] <= high:
+                raise ParameterError(
+                    f"'sensors.{name}' = {point!r} lies outside the car: {axis} = {point[i]} m "
+                    f"is not between {low:.4f} and {high:.4f} m ({what}, design frame)"
+                )
+
+
 def parameters_from_dict(data: dict[str, Any], source: str = "") -> VehicleParameters:
     """Validate a parsed parameter file and build :class:`VehicleParameters`."""
     if not isinstance(data, dict):
@@ -643,6 +702,7 @@ def parameters_from_dict(data: dict[str, Any], source: str = "") -> VehicleParam
         track_rear_m=veh.scalar("track_rear_m", positive=True),
         overall_length_m=veh.scalar("overall_length_m", positive=True),
         overall_width_m=veh.scalar("overall_width_m", positive=True),
+        overall_height_m=veh.scalar("overall_height_m", positive=True),
         front_overhang_m=veh.scalar("front_overhang_m", nonnegative=True),
         ride_height_m=veh.scalar("ride_height_m", positive=True),
         gravity_m_per_s2=veh.scalar("gravity_m_per_s2", nonnegative=True),
@@ -652,6 +712,7 @@ def parameters_from_dict(data: dict[str, Any], source: str = "") -> VehicleParam
         front=_front(root.table("front", _FRONT_KEYS)),
         rear=_rear(root.table("rear", _REAR_KEYS)),
         tire=_tire(root.table("tire", _TIRE_KEYS)),
+        sensors=_sensors(root.table("sensors", _SENSORS_KEYS)),
         source=source,
     )
     veh.finish()
@@ -693,6 +754,7 @@ def _check_consistency(p: VehicleParameters) -> None:
         )
     if abs(p.rack.centre_m[1]) > 1e-12:
         raise ParameterError(f"'rack.centre_m' must lie on the symmetry plane, got {p.rack.centre_m}")
+    _check_inside_outline(p)
 
 
 def load_parameters(path: str | Path | None = None, *, variant: str = "prototype") -> VehicleParameters:
