@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from observer.dense_solvers import LUFactor
-from observer.matrix_r import KinematicState, MatrixR
+from observer.natural.dense_solvers import LUFactor
+from observer.natural.matrix_r import KinematicState, MatrixR
 
 
 class NewtonError(RuntimeError):

@@ -37,7 +37,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from observer.simulate import car_observer, simulate_model, simulate_observer
+from observer.car.simulate import car_observer, simulate_model, simulate_observer
 from studies.cli import positive_float, positive_int, run_main
 from studies.outputs import check_output_folder, study_output
 from studies.provenance import provenance, write_json

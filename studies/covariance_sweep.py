@@ -29,8 +29,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from observer.covariances import ObserverCovariances  # noqa: E402
-from observer.simulate import simulate_observer  # noqa: E402
+from observer.car.covariances import ObserverCovariances  # noqa: E402
+from observer.car.simulate import simulate_observer  # noqa: E402
 from studies.cli import nonnegative_int, positive_float, run_main  # noqa: E402
 from studies.outputs import check_output_folder, study_output  # noqa: E402
 from studies.prototype_cache import DEFAULT_CACHE, prototype_run  # noqa: E402

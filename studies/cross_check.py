@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from observer.car import build_car
-from observer.simulate import simulate_model
+from observer.car.model import build_car
+from observer.car.simulate import simulate_model
 from studies.cli import positive_float, run_main
 from studies.outputs import check_output_folder, study_output
 from studies.provenance import provenance, write_json

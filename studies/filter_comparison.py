@@ -1,11 +1,11 @@
 """Two filters on one model: ``python -m studies.filter_comparison``.
 
-The continuous EKF at position level (size n_i, :class:`observer.ekf.EKFObserver`) and a
-discrete unscented Kalman filter (:class:`observer.unscented.UnscentedObserver`, filterpy)
+The continuous EKF at position level (size n_i, :class:`observer.filters.ekf.EKFObserver`) and a
+discrete unscented Kalman filter (:class:`observer.filters.unscented.UnscentedObserver`, filterpy)
 run through the same online interface, ``update(t, y)``, with the same covariances
 (converted for the UKF: ``Q_d = Theta dt``, ``R_d = Xi / dt``):
 
-* four-bar (:func:`observer.mechanisms.four_bar`): the "prototype" is the same model
+* four-bar (:func:`observer.natural.mechanisms.four_bar`): the "prototype" is the same model
   released at rest (exact model); both filters start 0.15 rad and 1 rad/s off, over
   ``--four-bar-t-end`` seconds, once with noise-free sensors and once with Gaussian
   sensor noise of the assumed variance ``Xi / dt`` (seeded ``numpy.random.Generator``,
@@ -14,12 +14,12 @@ run through the same online interface, ``update(t, y)``, with the same covarianc
   the chassis fed with the Exudyn prototype's 14 noise-free channels (the prototype run
   comes from :func:`studies.prototype_cache.prototype_run`, cached in ``--cache-dir``),
   both filters from the model's static equilibrium, the default
-  :class:`~observer.covariances.ObserverCovariances`. The UKF uses ``alpha =
+  :class:`~observer.car.covariances.ObserverCovariances`. The UKF uses ``alpha =
   --car-alpha`` (default 0.1) there: with alpha = 1 the default P0 puts sigma points
   0.53 rad/s of wheel spin from the car at rest, where the model's Newton-Raphson fails.
 
 Reported per filter: RMS estimation errors (whole run and second half), CPU time per
-step (one BLAS thread, as :func:`observer.simulate.simulate_observer`), the UKF/EKF cost
+step (one BLAS thread, as :func:`observer.car.simulate.simulate_observer`), the UKF/EKF cost
 ratio. The CPU times are of one run on a shared machine: ratios are the figure to read.
 
 Writes ``--out`` (default ``results/filter_comparison/``) when the study has finished:
@@ -43,14 +43,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from observer.car import build_car
-from observer.covariances import ObserverCovariances
-from observer.ekf import EKFObserver
+from observer.car.model import build_car
+from observer.car.covariances import ObserverCovariances
+from observer.filters.ekf import EKFObserver
 from observer.integrator import NewtonError, TrapezoidalIntegrator
-from observer.matrix_r import PositionProblemError
-from observer.mechanisms import four_bar
-from observer.simulate import model_static_state
-from observer.unscented import UnscentedObserver
+from observer.natural.matrix_r import PositionProblemError
+from observer.natural.mechanisms import four_bar
+from observer.car.simulate import model_static_state
+from observer.filters.unscented import UnscentedObserver
 from studies.cli import nonnegative_int, positive_float, run_main
 from studies.outputs import check_output_folder, study_output
 from studies.prototype_cache import DEFAULT_CACHE, prototype_run

@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from observer.covariances import ObserverCovariances
-from observer.simulate import simulate_model, simulate_observer
+from observer.car.covariances import ObserverCovariances
+from observer.car.simulate import simulate_model, simulate_observer
 from studies.cli import positive_float, run_main
 from studies.outputs import check_output_folder, study_output
 from studies.prototype_cache import DEFAULT_CACHE, prototype_run

@@ -1,7 +1,7 @@
 """An observer that survives bad data: ``python -m studies.sensor_faults``.
 
 The paper's observer (the in-house model with 100 kg more on the chassis, corrected by
-the EKF of :mod:`observer.ekf` with the Exudyn prototype's 14 position channels, one
+the EKF of :mod:`observer.filters.ekf` with the Exudyn prototype's 14 position channels, one
 sample per ``--dt``) on the default maneuver, fed sample by sample through
 ``observer.update(t, y)`` with faults put into a copy of the prototype's channels
 (noise-free by default; ``--noise-seed N`` adds Gaussian noise of the sensor standard
@@ -34,7 +34,7 @@ Measured per case, against the prototype (the truth, noise-free):
 * the error (estimate - truth) of the case's channel (the faulty one; ``p1_z`` where no
   single channel is faulty) and of the body quantities, the chassis CoM height and
   Cardan roll and pitch (computed from the estimate's kinematic state, as
-  :mod:`observer.simulate` records them), from the fault onset to the end (``wrong_start``:
+  :mod:`observer.car.simulate` records them), from the fault onset to the end (``wrong_start``:
   from the first sample; ``dropouts``, which last the whole run, and ``clean``: from the
   fault time, after the start's transient): max and RMS, beside the clean run's over the
   same window;
@@ -82,11 +82,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.ndimage import maximum_filter1d  # noqa: E402
 
-from observer.car import build_car  # noqa: E402
-from observer.covariances import ObserverCovariances  # noqa: E402
-from observer.filter_interface import InnovationGate  # noqa: E402
-from observer.perturbed_start import perturbed_start  # noqa: E402
-from observer.simulate import car_observer, model_static_state  # noqa: E402
+from observer.car.model import build_car  # noqa: E402
+from observer.car.covariances import ObserverCovariances  # noqa: E402
+from observer.filters.filter_interface import InnovationGate  # noqa: E402
+from observer.car.perturbed_start import perturbed_start  # noqa: E402
+from observer.car.simulate import car_observer, model_static_state  # noqa: E402
 from studies.cli import nonnegative_int, positive_float, positive_int, run_main  # noqa: E402
 from studies.outputs import check_output_folder, study_output  # noqa: E402
 from studies.prototype_cache import DEFAULT_CACHE, prototype_run  # noqa: E402

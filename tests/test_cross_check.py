@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from observer.car import build_car
-from observer.simulate import model_static_state, simulate_model
+from observer.car.model import build_car
+from observer.car.simulate import model_static_state, simulate_model
 from studies.cross_check import differences
 from vehicle.maneuver import maneuver_from_dict
 from vehicle.parameters import load_parameters

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from observer.ekf import EKFObserver, MeasurementError, TwoSizeObserver
+from observer.filters.ekf import EKFObserver, MeasurementError, TwoSizeObserver
 from observer.integrator import TrapezoidalIntegrator
-from observer.mechanisms import four_bar
-from observer.riccati import CovarianceError
-from observer.statics import static_equilibrium
+from observer.natural.mechanisms import four_bar
+from observer.filters.riccati import CovarianceError
+from observer.natural.statics import static_equilibrium
 
 DT = 1e-3
 THETA0 = np.pi / 2 + 0.4
@@ -136,7 +136,7 @@ def test_state_matrix_against_finite_differences():
 def test_car_observer_survives_a_yaw_outlier_at_standstill():
     """A 1 mrad jump of the yaw channel (10 sensor standard deviations) at rest, then
     missing samples: the tires saturate at zero speed, and the observer must carry on."""
-    from observer.simulate import car_observer
+    from observer.car.simulate import car_observer
     from vehicle.maneuver import load_maneuver
     from vehicle.parameters import load_parameters
 

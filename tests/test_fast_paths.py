@@ -8,13 +8,13 @@ Lyapunov transition reused over steps against a fresh one.
 import numpy as np
 import pytest
 
-from observer.car import build_car
-from observer.dense_solvers import CholeskyFactor, LUFactor
-from observer.force_batches import TireBatch, batch_force_elements
-from observer.forces import WheelTire
+from observer.car.model import build_car
+from observer.natural.dense_solvers import CholeskyFactor, LUFactor
+from observer.car.tire_force import TireBatch, WheelTire
+from observer.natural.force_batches import batch_force_elements
 from observer.integrator import TrapezoidalIntegrator
-from observer.riccati import LyapunovTransition, lyapunov_flow
-from observer.simulate import model_static_state
+from observer.filters.riccati import LyapunovTransition, lyapunov_flow
+from observer.car.simulate import model_static_state
 from vehicle.maneuver import load_maneuver
 from vehicle.parameters import load_parameters
 

@@ -13,7 +13,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from observer.integrator import ROUNDOFF, TrapezoidalIntegrator, newton, position_tolerance
-from observer.mechanisms import four_bar
+from observer.natural.mechanisms import four_bar
 
 THETA0 = np.pi / 2
 DTS = (5e-3, 1e-3, 5e-4, 2.5e-4)

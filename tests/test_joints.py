@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from observer import joints
-from observer.coordinates import constant
-from observer.multibody import MultibodySystem
+from observer.natural import joints
+from observer.natural.coordinates import constant
+from observer.natural.multibody import MultibodySystem
 
 E = np.eye(3)
 

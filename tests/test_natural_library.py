@@ -8,15 +8,15 @@ differences (Phi_q, the acceleration term, the mass matrix, the integrator's tan
 import numpy as np
 import pytest
 
-from observer.bodies import NaturalBody
-from observer.car import build_car
-from observer.constraints import QuadraticConstraints
-from observer.coordinates import block, constant
+from observer.natural.bodies import NaturalBody
+from observer.car.model import build_car
+from observer.natural.constraints import QuadraticConstraints
+from observer.natural.coordinates import block, constant
 from observer.integrator import TrapezoidalIntegrator
-from observer.matrix_r import KinematicState, MatrixR, PositionProblemError
-from observer.mechanisms import four_bar, pendulum
-from observer.multibody import MultibodySystem
-from observer.simulate import model_static_state
+from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
+from observer.natural.mechanisms import four_bar, pendulum
+from observer.natural.multibody import MultibodySystem
+from observer.car.simulate import model_static_state
 from vehicle.maneuver import load_maneuver
 from vehicle.parameters import load_parameters
 

@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_info
 
-from observer.covariances import ObserverCovariances
-from observer.ekf import EKFObserver, TwoSizeObserver
-from observer.filter_interface import InnovationGate
+from observer.car.covariances import ObserverCovariances
+from observer.filters.ekf import EKFObserver, TwoSizeObserver
+from observer.filters.filter_interface import InnovationGate
 from observer.integrator import NewtonError, TrapezoidalIntegrator
-from observer.matrix_r import PositionProblemError
-from observer.mechanisms import four_bar
-from observer.perturbed_start import perturbed_start
-from observer.simulate import car_observer, model_static_state
+from observer.natural.matrix_r import PositionProblemError
+from observer.natural.mechanisms import four_bar
+from observer.car.perturbed_start import perturbed_start
+from observer.car.simulate import car_observer, model_static_state
 from vehicle.maneuver import load_maneuver
 from vehicle.parameters import load_parameters
 from vehicle.prototype import Prototype

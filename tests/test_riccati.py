@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.linalg as la
 
-from observer.riccati import (
+from observer.filters.riccati import (
     CovarianceError, check_covariance, kalman_gain, lyapunov_flow, measurement_flow, riccati_step,
 )
 

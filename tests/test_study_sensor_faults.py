@@ -126,7 +126,7 @@ def test_recovery_time_is_when_the_error_stays_within_the_bound():
 
 
 def test_a_failing_update_is_recorded_and_the_study_still_reports(tmp_path, monkeypatch, capsys):
-    from observer.ekf import EKFObserver
+    from observer.filters.ekf import EKFObserver
     from observer.integrator import NewtonError
 
     original = EKFObserver.update

@@ -4,16 +4,16 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
 
-from observer.coordinates import block, constant
-from observer.covariances import ObserverCovariances
-from observer.ekf import EKFObserver, MeasurementError
-from observer.forces import PointSpringDamper
+from observer.natural.coordinates import block, constant
+from observer.car.covariances import ObserverCovariances
+from observer.filters.ekf import EKFObserver, MeasurementError
+from observer.natural.forces import PointSpringDamper
 from observer.integrator import NewtonError, TrapezoidalIntegrator
-from observer.matrix_r import MatrixR, PositionProblemError
-from observer.mechanisms import four_bar
-from observer.multibody import MultibodySystem
-from observer.riccati import CovarianceError
-from observer.unscented import SigmaPointError, UnscentedObserver, discrete_covariances
+from observer.natural.matrix_r import MatrixR, PositionProblemError
+from observer.natural.mechanisms import four_bar
+from observer.natural.multibody import MultibodySystem
+from observer.filters.riccati import CovarianceError
+from observer.filters.unscented import SigmaPointError, UnscentedObserver, discrete_covariances
 
 DT = 1e-3
 THETA0 = np.pi / 2 + 0.4

@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from observer.dense_solvers import CholeskyFactor, LUFactor
-from observer.multibody import MultibodySystem
+from observer.natural.dense_solvers import CholeskyFactor, LUFactor
+from observer.natural.multibody import MultibodySystem
 
 
 class PositionProblemError(RuntimeError):

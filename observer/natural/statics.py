@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from observer.matrix_r import KinematicState, MatrixR
+from observer.natural.matrix_r import KinematicState, MatrixR
 
 
 class StaticEquilibriumError(RuntimeError):

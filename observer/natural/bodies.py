@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from observer.coordinates import Linear3
+from observer.natural.coordinates import Linear3
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -5,7 +5,7 @@
 * :func:`four_bar`: a planar four-bar, a crank-rocker (crank, coupler, rocker, with a
   spring-damper, as in the paper's refs. [2, 3]), modelled spatially with revolute joints,
   which makes one constraint redundant (the rank-robust path of
-  :class:`~observer.matrix_r.MatrixR`).
+  :class:`~observer.natural.matrix_r.MatrixR`).
 """
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from observer.bodies import NaturalBody
-from observer.coordinates import block, constant
-from observer.forces import PointSpringDamper
-from observer.joints import spherical
-from observer.matrix_r import MatrixR
-from observer.multibody import MultibodySystem
+from observer.natural.bodies import NaturalBody
+from observer.natural.coordinates import block, constant
+from observer.natural.forces import PointSpringDamper
+from observer.natural.joints import spherical
+from observer.natural.matrix_r import MatrixR
+from observer.natural.multibody import MultibodySystem
 
 EX, EY, EZ = np.eye(3)
 

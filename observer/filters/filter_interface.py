@@ -4,13 +4,13 @@ One measurement in, one estimate out::
 
     estimate = observer.update(t, y)      # y: the n_i sensor channels at t, or None
 
-so that the same object serves a recorded run (:func:`observer.simulate.simulate_observer`,
+so that the same object serves a recorded run (:func:`observer.car.simulate.simulate_observer`,
 ``studies.filter_comparison``, ``studies.sensor_faults``) and a live sensor stream. The
 time step is fixed: ``t`` must be one ``dt`` after the last estimate; a missing sample is
 ``y=None`` (a predict-only step), a missing channel is NaN.
 
-What an update guarantees (:class:`observer.ekf.EKFObserver`,
-:class:`observer.ekf.TwoSizeObserver`, :class:`observer.unscented.UnscentedObserver`):
+What an update guarantees (:class:`observer.filters.ekf.EKFObserver`,
+:class:`observer.filters.ekf.TwoSizeObserver`, :class:`observer.filters.unscented.UnscentedObserver`):
 
 * a malformed sample (wrong size, a time stamp off the grid) raises
   :class:`MeasurementError` and changes nothing;
@@ -33,7 +33,7 @@ from typing import Protocol
 import numpy as np
 from scipy.stats import chi2
 
-from observer.matrix_r import KinematicState, MatrixR
+from observer.natural.matrix_r import KinematicState, MatrixR
 
 
 class MeasurementError(ValueError):

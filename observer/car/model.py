@@ -25,11 +25,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from observer.bodies import NaturalBody
-from observer.coordinates import Linear3, block
-from observer.forces import AxleTorque, CoordinateDifferenceSpring, PointSpringDamper, WheelTire
-from observer.matrix_r import MatrixR
-from observer.multibody import MultibodySystem
+from observer.natural.bodies import NaturalBody
+from observer.natural.coordinates import Linear3, block
+from observer.car.tire_force import WheelTire
+from observer.natural.forces import AxleTorque, CoordinateDifferenceSpring, PointSpringDamper
+from observer.natural.matrix_r import MatrixR
+from observer.natural.multibody import MultibodySystem
 from vehicle.corner_kinematics import spring_points
 from vehicle.frames import frame_with_y_axis
 from vehicle.maneuver import Maneuver

@@ -1,11 +1,11 @@
 """A discrete unscented Kalman filter on the matrix-R model, beside the continuous EKF.
 
-It has the online interface of :class:`observer.ekf.EKFObserver` (``update(t, y)``
-returning an :class:`~observer.ekf.Estimate`), so that a recording loop written for the
+It has the online interface of :class:`observer.filters.ekf.EKFObserver` (``update(t, y)``
+returning an :class:`~observer.filters.ekf.Estimate`), so that a recording loop written for the
 EKF runs it unchanged. The filter is filterpy's ``UnscentedKalmanFilter`` with
 ``MerweScaledSigmaPoints``; this module supplies the model.
 
-Model, in the symbols of :mod:`observer.ekf` and :mod:`observer.integrator`
+Model, in the symbols of :mod:`observer.filters.ekf` and :mod:`observer.integrator`
 ---------------------------------------------------------------------------
 State ``x = (z, w)`` of size ``n = 2 n_i``. Process, one step ``t_k -> t_k + dt``::
 
@@ -23,11 +23,11 @@ Discrete covariances from the EKF's continuous ones
 * ``Q_d = Theta dt``. Theta is the intensity of the white process noise of the
   continuous model ``dx/dt = f(x) + noise``; over one step it adds
   ``int_0^dt exp(A s) Theta exp(A^T s) ds = Theta dt + (A Theta + Theta A^T) dt^2/2 + O(dt^3)``
-  (the ``Q_d`` of :func:`observer.riccati.lyapunov_flow`). The UKF forms no A, so it keeps
+  (the ``Q_d`` of :func:`observer.filters.riccati.lyapunov_flow`). The UKF forms no A, so it keeps
   the first-order term.
 * ``R_d = Xi / dt``. Xi is the intensity of the continuous measurement noise; a sample
   that averages it over the sampling period dt has the variance ``Xi / dt``. Conversely
-  :class:`observer.covariances.ObserverCovariances` sets ``Xi = sigma^2 dt`` for a
+  :class:`observer.car.covariances.ObserverCovariances` sets ``Xi = sigma^2 dt`` for a
   sensor of standard deviation sigma per sample, so that ``R_d = sigma^2``.
 
 The unscented filter
@@ -66,12 +66,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from observer.filter_interface import (
+from observer.filters.filter_interface import (
     Estimate, InnovationGate, channel_names, check_measurement, innovation, one_blas_thread,
 )
 from observer.integrator import DEFAULT_ACCELERATION_TOL, NewtonError, TrapezoidalIntegrator
-from observer.matrix_r import KinematicState, MatrixR, PositionProblemError
-from observer.riccati import CovarianceError, check_covariance
+from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
+from observer.filters.riccati import CovarianceError, check_covariance
 
 
 class SigmaPointError(NewtonError):

@@ -20,7 +20,7 @@ with the tangent of Eq. (20) for C1 = I, C2 = 0::
 With some channels missing or rejected, ``C`` keeps the rows of the channels used
 (``C1 = I[A]``), ``Delta = z[A] - y[A]`` and ``K`` has one column per used channel.
 
-The gain ``K = P C^T Xi^{-1}`` comes from the Riccati equation (:mod:`observer.riccati`)
+The gain ``K = P C^T Xi^{-1}`` comes from the Riccati equation (:mod:`observer.filters.riccati`)
 with the state matrix A, Eq. (9), by forward differences of f through the kinematics
 (default), or as the paper's approximation Eq. (10) (``jacobian="eq10"``), refreshed every
 ``refresh_every`` steps; the tangent of Eq. (20) is built from the same blocks.
@@ -29,7 +29,7 @@ with the state matrix A, Eq. (9), by forward differences of f through the kinema
 rule on both sets of Eq. (13), a Newton-Raphson of size 2 n_i. It gives the same
 estimates; it exists to show that, and what the reduction to n_i saves.
 
-Robustness (see :mod:`observer.filter_interface` for what every update guarantees)
+Robustness (see :mod:`observer.filters.filter_interface` for what every update guarantees)
 ----------------------------------------------------------------------------------
 * Innovation: against the model's prediction ``x- = (z-, .)`` of this instant (the
   Taylor step of :func:`~observer.integrator.predict_positions`) with the covariance
@@ -63,16 +63,16 @@ from typing import NamedTuple
 import numpy as np
 import scipy.linalg as la
 
-from observer.dense_solvers import LUFactor
-from observer.filter_interface import (
+from observer.natural.dense_solvers import LUFactor
+from observer.filters.filter_interface import (
     Estimate, InnovationGate, MeasurementError, channel_names, check_measurement, innovation, one_blas_thread,
 )
 from observer.integrator import (
     DEFAULT_ACCELERATION_TOL, ROUNDOFF, NewtonError, TrapezoidalIntegrator, newton, position_tolerance,
     predict_positions,
 )
-from observer.matrix_r import KinematicState, MatrixR, PositionProblemError
-from observer.riccati import (
+from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
+from observer.filters.riccati import (
     CovarianceError, LyapunovTransition, check_covariance, check_positive_semidefinite, kalman_gain, riccati_step,
 )
 
@@ -172,7 +172,7 @@ class EKFObserver:
     max_correction_rate, max_correction_acceleration
         Limits on ``|K1 Delta|`` (z units per second) and ``|K2 Delta|`` (per second
         squared) at the prediction (module docstring); no limit by default, since they
-        are in the model's units (:func:`observer.simulate.car_observer` sets the car's).
+        are in the model's units (:func:`observer.car.simulate.car_observer` sets the car's).
     names
         Channel names for the rejections (default ``z[i]``).
     """

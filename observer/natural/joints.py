@@ -1,8 +1,8 @@
 """Joints between natural-coordinate bodies, as stacks of quadratic constraints.
 
-Each builder adds equations to a :class:`~observer.constraints.QuadraticConstraints`
+Each builder adds equations to a :class:`~observer.natural.constraints.QuadraticConstraints`
 stack and returns their row numbers. Points and directions are
-:class:`~observer.coordinates.Linear3` expressions (``body.point(X)``, ``body.vector(V)``,
+:class:`~observer.natural.coordinates.Linear3` expressions (``body.point(X)``, ``body.vector(V)``,
 or constants for the ground). In natural coordinates a joint is often expressed by
 SHARING coordinates instead (a wheel shares its centre and spin axis with its knuckle,
 the rack shares the chassis axes); these builders are for bodies that do not share.
@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from observer.constraints import QuadraticConstraints
-from observer.coordinates import Linear3, constant
+from observer.natural.constraints import QuadraticConstraints
+from observer.natural.coordinates import Linear3, constant
 
 _E = np.eye(3)
 

@@ -1,21 +1,19 @@
 """Applied-force elements Q(q, qd, t) in natural coordinates.
 
-Every point or direction is a :class:`~observer.coordinates.Linear3` ``C q + c0``, so a
+Every point or direction is a :class:`~observer.natural.coordinates.Linear3` ``C q + c0``, so a
 force f at it contributes ``C^T f`` (for each term ``(coef, start)``:
 ``Q[start:start+3] += coef f``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from observer.bodies import NaturalBody
-from observer.coordinates import Linear3
-from vehicle.tire import tire_wrench
-from vehicle.parameters import TireData
+from observer.natural.bodies import NaturalBody
+from observer.natural.coordinates import Linear3
 
 
 def add_at(qforce: np.ndarray, point: Linear3, force: np.ndarray) -> None:
@@ -38,6 +36,12 @@ class PointSpringDamper:
     damping: float
     preload: float
     length0: float
+
+    @classmethod
+    def batched(cls, springs: Sequence[PointSpringDamper], n: int) -> list:
+        """The springs as one vectorized element (:mod:`observer.natural.force_batches`)."""
+        from observer.natural.force_batches import SpringDamperBatch
+        return [SpringDamperBatch(springs, n)]
 
     def length(self, q: np.ndarray) -> float:
         return float(np.linalg.norm(self.a.value(q) - self.b.value(q)))
@@ -68,26 +72,6 @@ class CoordinateDifferenceSpring:
         f = self.stiffness * (q[self.left] - q[self.right])
         qforce[self.left] -= f
         qforce[self.right] += f
-
-
-@dataclass(frozen=True)
-class WheelTire:
-    """The tire law of :mod:`vehicle.tire` on a wheel whose basis origin is its centre."""
-
-    wheel: NaturalBody
-    spin_axis_block: int
-    tire: TireData
-
-    def evaluate(self, q: np.ndarray, qd: np.ndarray):
-        o, e = self.wheel.origin, self.spin_axis_block
-        omega = self.wheel.angular_velocity(q, qd)
-        return tire_wrench(tuple(q[o:o + 3]), tuple(qd[o:o + 3]), tuple(q[e:e + 3]), tuple(omega), self.tire)
-
-    def add_to(self, qforce: np.ndarray, q: np.ndarray, qd: np.ndarray, t: float) -> None:
-        out = self.evaluate(q, qd)
-        o = self.wheel.origin
-        qforce[o:o + 3] += out.force
-        self.wheel.add_torque(qforce, q, np.asarray(out.moment))
 
 
 @dataclass(frozen=True)

@@ -12,10 +12,10 @@ from typing import Protocol
 
 import numpy as np
 
-from observer.bodies import NaturalBody
-from observer.constraints import AngleConstraints, QuadraticConstraints
-from observer.coordinates import CoordinateVector, block
-from observer.force_batches import batch_force_elements
+from observer.natural.bodies import NaturalBody
+from observer.natural.constraints import AngleConstraints, QuadraticConstraints
+from observer.natural.coordinates import CoordinateVector, block
+from observer.natural.force_batches import batch_force_elements
 
 
 class ForceElement(Protocol):

@@ -7,10 +7,10 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from observer.car import CarModel, build_car
+from observer.car.model import CarModel, build_car
 from observer.integrator import DEFAULT_ACCELERATION_TOL, NewtonError, TrapezoidalIntegrator
-from observer.matrix_r import KinematicState, PositionProblemError
-from observer.statics import static_equilibrium
+from observer.natural.matrix_r import KinematicState, PositionProblemError
+from observer.natural.statics import static_equilibrium
 from vehicle.maneuver import Maneuver
 from vehicle.measurements import CHANNEL_NAMES, cardan_angles
 from vehicle.parameters import VehicleParameters
@@ -151,16 +151,16 @@ def car_observer(params: VehicleParameters, maneuver: Maneuver, dt: float, t0: f
     The model of ``params`` (the +100 kg car for the paper's study) at rest in its own
     static equilibrium, or at ``z0`` with velocities ``w0`` (default zero; see
     :func:`observer.perturbed_start.perturbed_start` for a displaced start), at ``t0``,
-    with ``covariances`` (default :class:`~observer.covariances.ObserverCovariances` for
+    with ``covariances`` (default :class:`~observer.car.covariances.ObserverCovariances` for
     ``dt``) and the channel names of :data:`vehicle.measurements.CHANNEL_NAMES`.
 
-    ``formulation``: ``"n_i"`` (Eq. 19, :class:`~observer.ekf.EKFObserver`) or ``"2n_i"``
-    (:class:`~observer.ekf.TwoSizeObserver``); ``options`` go to it (``gate``,
+    ``formulation``: ``"n_i"`` (Eq. 19, :class:`~observer.filters.ekf.EKFObserver`) or ``"2n_i"``
+    (:class:`~observer.filters.ekf.TwoSizeObserver``); ``options`` go to it (``gate``,
     ``acceleration_tol``, ...). Returns ``(car, observer)``; the caller feeds one sample per
-    ``dt`` (see :mod:`observer.filter_interface`); each update runs with one BLAS thread.
+    ``dt`` (see :mod:`observer.filters.filter_interface`); each update runs with one BLAS thread.
     """
-    from observer.covariances import ObserverCovariances
-    from observer.ekf import EKFObserver, TwoSizeObserver
+    from observer.car.covariances import ObserverCovariances
+    from observer.filters.ekf import EKFObserver, TwoSizeObserver
 
     observers = {"n_i": EKFObserver, "2n_i": TwoSizeObserver}
     if formulation not in observers:
@@ -192,7 +192,7 @@ def simulate_observer(
     """The paper's "observer": the model corrected by the EKF with the 14 measured channels.
 
     ``measurements`` is a recorded run (the prototype's); its channels at t_1, t_2, ... are
-    fed one by one through :meth:`observer.ekf.EKFObserver.update`. The observer starts
+    fed one by one through :meth:`observer.filters.ekf.EKFObserver.update`. The observer starts
     from the model's own static equilibrium (or ``z0``) at rest; see :func:`car_observer`.
     Returns the estimated run and the counters.
     """

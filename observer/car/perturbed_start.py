@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from observer.car import CarModel
-from observer.matrix_r import KinematicState
+from observer.car.model import CarModel
+from observer.natural.matrix_r import KinematicState
 
 
 def _rotation(roll: float, pitch: float) -> np.ndarray:
@@ -42,7 +42,7 @@ def perturbed_start(car: CarModel, z_rest: np.ndarray, *, height_m: float = 0.05
     car
         The in-house car.
     z_rest
-        Its independent coordinates at rest (:func:`observer.simulate.model_static_state`).
+        Its independent coordinates at rest (:func:`observer.car.simulate.model_static_state`).
     height_m, roll_rad, pitch_rad
         Displacement of the chassis about its centre of mass.
     speed_m_s

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from observer.coordinates import Linear3
+from observer.natural.coordinates import Linear3
 
 TimeFunction = Callable[[float], tuple[float, float, float]]  # f, df/dt, d2f/dt2
 
