@@ -3,8 +3,8 @@
 :func:`prototype_run` returns the prototype's run on a maneuver, from the cache folder
 when an entry of the same inputs is there and intact, else by running the prototype
 (and storing the run). An entry is two files named by the first 16 hex digits of the key
-(:func:`cache_key`: the parameter and maneuver files, the step, the end time and the code
-of ``vehicle/``):
+(:func:`cache_key`: the parameter and maneuver files, the step, the end time, the code
+of ``vehicle/`` and the entry format, :data:`FORMAT`):
 
 * ``prototype-<key>.npz``: the run (:meth:`vehicle.run.VehicleRun.save_npz`);
 * ``prototype-<key>.key``: JSON with the whole key and the sha256 of the ``.npz`` bytes.
@@ -40,8 +40,10 @@ from vehicle.run import VehicleRun
 
 #: where the studies cache the prototype's runs unless told otherwise (``--cache-dir``)
 DEFAULT_CACHE = REPO_ROOT / ".cache" / "prototype"
-#: version of the entry format, in the key file
-FORMAT = 1
+#: version of the entry format, in the key file and in the key itself: 2 since the runs
+#: carry their sensors (``VehicleRun.sensors``, issue 9), so that an entry of format 1
+#: (no sensors) is never returned but recomputed
+FORMAT = 2
 
 
 class CacheWarning(UserWarning):
@@ -49,9 +51,11 @@ class CacheWarning(UserWarning):
 
 
 def cache_key(params_file: str | Path, maneuver_file: str | Path, dt: float, t_end: float | None) -> str:
-    """Hash of everything the prototype run depends on: its input files, step, end time
-    and the whole of ``vehicle/`` (loader, maneuver interpolation, tire law, prototype)."""
+    """Hash of everything the prototype run depends on: its input files, step, end time,
+    the whole of ``vehicle/`` (loader, maneuver interpolation, tire law, prototype, the
+    sensors) and the entry :data:`FORMAT`."""
     h = hashlib.sha256()
+    h.update(f"format {FORMAT}\n".encode())
     code = sorted((Path(__file__).parents[1] / "vehicle").glob("*.py"))
     for path in (params_file, maneuver_file, *code):
         h.update(Path(path).read_bytes())

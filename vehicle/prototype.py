@@ -68,7 +68,7 @@ from exudyn.utilities import (
 
 from vehicle.frames import frame_with_y_axis
 from vehicle.maneuver import Maneuver
-from vehicle.measurements import CORNERS, cardan_angles, relative_spin_angle
+from vehicle.measurements import CORNERS, SENSOR_CHANNELS, cardan_angles, relative_spin_angle
 from vehicle.parameters import RigidBodyData, VehicleParameters, mirror, mirror_axis
 from vehicle.run import SimulationError, VehicleRun
 from vehicle.tire import FLOAT_MATH, tire_expressions
@@ -475,6 +475,44 @@ class Prototype:
             add(f"knuckle_rot_{c.name}", SensorBody(bodyNumber=c.knuckle, outputVariableType=_OV.RotationMatrix, storeInternal=True))
             add(f"tire_{c.name}", SensorObject(objectNumber=c.tire, outputVariableType=_OV.ForceLocal, storeInternal=True))
             add(f"wheel_omega_{c.name}", SensorBody(bodyNumber=c.wheel, outputVariableType=_OV.AngularVelocity, storeInternal=True))
+        self._build_car_sensors()
+
+    def _build_car_sensors(self) -> None:
+        """The sensors a car carries (``vehicle.measurements.SENSOR_CHANNELS``), as Exudyn sensors.
+
+        Mounting points ``params.sensors.imu_m`` and ``params.sensors.gnss_antenna_m`` are
+        design-frame points; the chassis body's reference frame is the design frame's axes
+        at its CoM, so their local positions are ``r = point - chassis.com_m``.
+
+        * ``imu_acc``: ``SensorBody(chassis, r_imu, AccelerationLocal)``, ``A^T a_P``;
+        * ``gyro``: ``SensorBody(chassis, AngularVelocityLocal)``, ``A^T omega``;
+        * ``gnss_pos``, ``gnss_vel``: ``SensorBody(chassis, r_gnss, Position | Velocity)``,
+          ground frame;
+        * ``wheel_omega_local_<corner>``: ``SensorBody(wheel, AngularVelocityLocal)``,
+          ``A_w^T omega_w``, and ``knuckle_omega_<corner>``: ``SensorBody(knuckle,
+          AngularVelocity)``, ground frame; the spin rate relative to the knuckle is
+          formed in :meth:`_car_sensor_values`.
+
+        The rack (``rack``: ``SensorMarker`` ``Coordinates`` of the chassis-rack relative
+        translation marker) and the springs (``spring_<corner>``: ``SensorObject``
+        ``Distance``) are sensed already.
+        """
+        mbs, s, mount = self.mbs, self._sensors, self.params.sensors
+        r_imu = self._local(mount.imu_m, self._chassis_com)
+        r_gnss = self._local(mount.gnss_antenna_m, self._chassis_com)
+        s["imu_acc"] = mbs.AddSensor(SensorBody(bodyNumber=self.chassis, localPosition=r_imu,
+                                                outputVariableType=_OV.AccelerationLocal, storeInternal=True))
+        s["gyro"] = mbs.AddSensor(SensorBody(bodyNumber=self.chassis, outputVariableType=_OV.AngularVelocityLocal,
+                                             storeInternal=True))
+        s["gnss_pos"] = mbs.AddSensor(SensorBody(bodyNumber=self.chassis, localPosition=r_gnss,
+                                                 outputVariableType=_OV.Position, storeInternal=True))
+        s["gnss_vel"] = mbs.AddSensor(SensorBody(bodyNumber=self.chassis, localPosition=r_gnss,
+                                                 outputVariableType=_OV.Velocity, storeInternal=True))
+        for c in self._corners:
+            s[f"wheel_omega_local_{c.name}"] = mbs.AddSensor(SensorBody(
+                bodyNumber=c.wheel, outputVariableType=_OV.AngularVelocityLocal, storeInternal=True))
+            s[f"knuckle_omega_{c.name}"] = mbs.AddSensor(SensorBody(
+                bodyNumber=c.knuckle, outputVariableType=_OV.AngularVelocity, storeInternal=True))
 
     # ---------------------------------------------------------------------------------
     # analysis
@@ -625,6 +663,48 @@ class Prototype:
     def _data(self, key: str) -> np.ndarray:
         return np.asarray(self.mbs.GetSensorStoredData(self._sensors[key]))
 
+    def _car_sensor_values(self, rot: np.ndarray, channels: np.ndarray) -> dict[str, np.ndarray]:
+        """The sensor groups of ``SENSOR_CHANNELS`` from the stored sensor data.
+
+        Parameters
+        ----------
+        rot
+            ``(N, 3, 3)`` chassis rotation matrices ``A`` (body axes as columns).
+        channels
+            ``(N, 14)`` paper channels of the same samples.
+
+        Returns
+        -------
+        dict
+            Group -> ``(N, k)``. Only frame changes are made here:
+
+            * accelerometer ``f = A^T (a_P - g) = A^T a_P + gravity A^T e_z`` with
+              ``g = (0, 0, -gravity)``; ``A^T e_z`` is the third row of ``A``;
+            * wheel speed ``omega_rel = e_y . A_w^T (omega_w - omega_k)
+              = (A_w^T omega_w)_y - A_w[:, 1] . omega_k``: the rate of the wheel about its
+              spin axis (the wheel frame's local y, the revolute joint's axis) relative to
+              the knuckle, i.e. ``d theta / dt`` of :func:`relative_spin_angle`.
+        """
+        gravity = self.params.gravity_m_per_s2
+        spin = []
+        for name in CORNERS:
+            a_w = self._data(f"wheel_rot_{name}")[:, 1:].reshape(-1, 3, 3)
+            omega_w_local = self._data(f"wheel_omega_local_{name}")[:, 1:]
+            omega_k = self._data(f"knuckle_omega_{name}")[:, 1:]
+            spin.append(omega_w_local[:, 1] - np.einsum("ni,ni->n", a_w[:, :, 1], omega_k))
+        values = {
+            "accelerometer": self._data("imu_acc")[:, 1:] + gravity * rot[:, 2, :],
+            "gyro": self._data("gyro")[:, 1:],
+            "wheel_speed": np.column_stack(spin),
+            "steering": self._data("rack")[:, 1:2],
+            "suspension": np.column_stack([self._data(f"spring_{name}")[:, 1] for name in CORNERS]),
+            "gnss_position": self._data("gnss_pos")[:, 1:],
+            "gnss_velocity": self._data("gnss_vel")[:, 1:],
+            "paper": channels,
+        }
+        assert set(values) == set(SENSOR_CHANNELS)
+        return {group: values[group] for group in SENSOR_CHANNELS}
+
     def _collect(self, cpu: float, wall: float, newton: int, jacobians: int, steps: int) -> VehicleRun:
         t = self._data("com")[:, 0]
         rot = self._data("chassis_rot")[:, 1:].reshape(-1, 3, 3)
@@ -662,6 +742,7 @@ class Prototype:
             wall_time_s=wall,
             newton_iterations=newton,
             jacobian_evaluations=jacobians,
+            sensors=self._car_sensor_values(rot, channels_arr),
         )
         run.check_finite()
         return run

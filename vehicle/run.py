@@ -6,11 +6,14 @@ studies compare them sample by sample.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from vehicle.measurements import CHANNEL_NAMES
+from vehicle.measurements import CHANNEL_NAMES, SENSOR_CHANNELS
+
+#: prefix of the ``.npz`` keys that hold the sensor groups (``sensor__accelerometer``, ...)
+SENSOR_KEY_PREFIX = "sensor__"
 
 
 class SimulationError(RuntimeError):
@@ -22,6 +25,12 @@ class VehicleRun:
     """A recorded run of the car (any engine): the 14 measured channels and the reference motion.
 
     Arrays have one row per sample (t = 0 and every step). Angles in rad.
+
+    ``sensors`` holds the true values of the car's sensors (issue 9): group name of
+    :data:`vehicle.measurements.SENSOR_CHANNELS` -> ``(N, k)`` array, one row per sample and
+    one column per channel in the order of ``SENSOR_CHANNELS[group]``. Empty when the
+    engine records none (and for runs saved before the sensors existed). Any subset of the
+    groups may be present; a present group has all its channels.
     """
 
     time: np.ndarray
@@ -44,6 +53,27 @@ class VehicleRun:
     newton_iterations: int
     jacobian_evaluations: int
     channel_names: tuple[str, ...] = CHANNEL_NAMES
+    sensors: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        """Check the sensor groups: known names, ``(N, k)`` with ``k = len(SENSOR_CHANNELS[group])``.
+
+        Raises
+        ------
+        ValueError
+            Naming the group and its shape.
+        """
+        object.__setattr__(self, "sensors", {g: np.asarray(v, dtype=float) for g, v in self.sensors.items()})
+        n = len(self.time)
+        for group, values in self.sensors.items():
+            if group not in SENSOR_CHANNELS:
+                raise ValueError(f"sensor group {group!r} is not one of vehicle.measurements.SENSOR_CHANNELS "
+                                 f"({', '.join(SENSOR_CHANNELS)})")
+            shape = np.shape(values)
+            k = len(SENSOR_CHANNELS[group])
+            if shape != (n, k):
+                raise ValueError(f"sensor group {group!r} has shape {shape}, expected ({n}, {k}): one row per "
+                                 f"sample, columns {SENSOR_CHANNELS[group]}")
 
     def until(self, t_end: float) -> VehicleRun:
         """The run's first samples, up to and including ``t_end`` (cost figures kept)."""
@@ -54,17 +84,30 @@ class VehicleRun:
         for f in self.__dataclass_fields__.values():
             v = getattr(self, f.name)
             values[f.name] = v[:n] if isinstance(v, np.ndarray) and v.shape[:1] == self.time.shape else v
+        values["sensors"] = {group: v[:n] for group, v in self.sensors.items()}
         values["steps"] = n - 1
         return VehicleRun(**values)
 
     def check_finite(self) -> None:
-        """Raise :class:`SimulationError` at the first non-finite sample."""
+        """Raise :class:`SimulationError` at the first non-finite sample.
+
+        The reference arrays first, then each sensor group; a sensor's message names the
+        group and the channel (the first non-finite one of that sample).
+        """
         for name in ("channels", "com", "cardan", "com_velocity", "tire_force"):
             arr = getattr(self, name).reshape(len(self.time), -1)
             bad = ~np.all(np.isfinite(arr), axis=1)
             if bad.any():
                 i = int(np.argmax(bad))
                 raise SimulationError(f"non-finite '{name}' at t = {self.time[i]:.4f} s (step {i})")
+        for group, values in self.sensors.items():
+            finite = np.isfinite(values)
+            bad = ~np.all(finite, axis=1)
+            if bad.any():
+                i = int(np.argmax(bad))
+                k = int(np.argmin(finite[i]))
+                raise SimulationError(f"non-finite sensor '{group}' channel '{SENSOR_CHANNELS[group][k]}' "
+                                      f"= {float(values[i, k])!r} at t = {self.time[i]:.4f} s (step {i})")
 
     @property
     def speed(self) -> np.ndarray:
@@ -80,17 +123,22 @@ class VehicleRun:
         return np.einsum("ij,ij->i", self.com_acceleration, lateral)
 
     def save_npz(self, path) -> None:
-        """All arrays and scalars into one compressed ``.npz``."""
-        data = {f.name: getattr(self, f.name) for f in self.__dataclass_fields__.values()}
+        """All arrays and scalars into one compressed ``.npz``; sensor group ``g`` as key ``sensor__g``."""
+        data = {f.name: getattr(self, f.name) for f in self.__dataclass_fields__.values() if f.name != "sensors"}
         data["channel_names"] = np.asarray(self.channel_names)
+        for group, values in self.sensors.items():
+            data[SENSOR_KEY_PREFIX + group] = np.asarray(values)
         np.savez_compressed(path, **data)
 
     @classmethod
     def load_npz(cls, path) -> VehicleRun:
-        """Read a run written by :meth:`save_npz`."""
+        """Read a run written by :meth:`save_npz` (a file without sensor keys: ``sensors`` empty)."""
         with np.load(path) as z:
-            kwargs = {}
+            kwargs = {"sensors": {key[len(SENSOR_KEY_PREFIX):]: z[key] for key in z.files
+                                  if key.startswith(SENSOR_KEY_PREFIX)}}
             for f in cls.__dataclass_fields__.values():
+                if f.name == "sensors":
+                    continue
                 v = z[f.name]
                 if f.name == "channel_names":
                     kwargs[f.name] = tuple(str(x) for x in v)
