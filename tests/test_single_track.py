@@ -23,12 +23,15 @@ from vehicle.parameters import load_parameters
 PARAMS = load_parameters()
 MODEL = SingleTrackParameters.from_parameters(PARAMS)
 #: an understeering variant (front cornering stiffness -20 %), the slip guard at 1 mm/s so
-#: that D = v_x to 1e-9: the classic closed form applies with K != 0 (the file's car has K = 0)
+#: that D = v_x to 1e-9: the classic closed form applies with K != 0 (the file's car has
+#: K = 0); IMU at the CoM, fixed wheel radii, no drive slip: the textbook bicycle model
 UNDERSTEER = dataclasses.replace(
     MODEL,
     cornering_stiffness_front_N_per_rad=0.8 * MODEL.cornering_stiffness_front_N_per_rad,
     min_speed_m_s=1e-3,
     imu_offset_m=(0.0, 0.0),
+    radius_load_compliance_m_per_N=0.0,
+    rear_drive_slip=False,
 )
 
 
@@ -118,15 +121,17 @@ def _central_jacobian(fun, x, h=1e-6):
 @pytest.mark.parametrize("v_x", [25.0, 4.0, 1.0, -3.0])   # above, near and below v_min, reverse
 def test_jacobians_against_finite_differences(v_x):
     rng = np.random.default_rng(7)
+    # every term on: lever arm, roll factor, load-transfer radii, drive slip
     model = dataclasses.replace(MODEL, imu_offset_m=(0.4, -0.1), roll_gravity_factor=1.07)
+    assert model.radius_load_compliance_m_per_N > 0.0 and model.rear_drive_slip
     for _ in range(5):
         x = np.array([v_x, rng.normal(0.0, 0.5), rng.normal(0.0, 0.3)])
         delta, f_x = rng.normal(0.0, 0.05), rng.normal(0.0, 2.0)
         _, jac_f = derivatives(model, x, delta, f_x)
         fd_f = _central_jacobian(lambda y: derivatives(model, y, delta, f_x)[0], x)
         np.testing.assert_allclose(jac_f, fd_f, rtol=1e-6, atol=1e-6 * np.abs(fd_f).max())
-        _, jac_h = measurement(model, x, delta)
-        fd_h = _central_jacobian(lambda y: measurement(model, y, delta)[0], x)
+        _, jac_h = measurement(model, x, delta, f_x)
+        fd_h = _central_jacobian(lambda y: measurement(model, y, delta, f_x)[0], x)
         np.testing.assert_allclose(jac_h, fd_h, rtol=1e-6, atol=1e-6 * np.abs(fd_h).max())
 
 
@@ -189,3 +194,51 @@ def test_initial_state_from_the_first_sample():
     ekf = SingleTrackEKF(UNDERSTEER)
     est = ekf.update(0.0, sample)
     assert est.v_x == pytest.approx(20.0, abs=0.5)
+
+
+def test_measurement_stds_from_the_parameter_file():
+    ekf = SingleTrackEKF.from_sensor_parameters(PARAMS)
+    noise = PARAMS.sensors
+    assert ekf._stds[0] == pytest.approx(noise.gyro.noise_std[2])
+    assert ekf._stds[1] == pytest.approx(noise.accelerometer.noise_std[1])
+    assert ekf._stds[2] >= noise.wheel_speed.noise_std[0]
+
+
+def _cached_lane_change_run():
+    """A cached prototype run of the default maneuver (the double lane change), if any."""
+    from pathlib import Path
+
+    from vehicle.run import VehicleRun
+
+    cache = Path(__file__).resolve().parents[1] / ".cache" / "prototype"
+    for path in sorted(cache.glob("prototype-*.npz")):
+        try:
+            run = VehicleRun.load_npz(path)
+        except (OSError, KeyError, ValueError, TypeError):
+            continue
+        if run.time[-1] >= 19.0 and np.max(np.abs(run.rack)) > 1e-3 and run.dt == 1e-3:
+            return run
+    return None
+
+
+def test_demonstration_on_the_prototype_double_lane_change():
+    """The baseline on 11-19 s of the prototype's ISO 3888-1 run: true channels, no noise.
+
+    Measured (from the cached run, IMU at the chassis CoM, sensors synthesised from the
+    reference motion): RMS errors v_x 0.021 m/s, v_y 0.11 m/s (true peak 0.51), r 0.0019
+    rad/s, sideslip 0.0046 rad (true peak 0.0205; the estimate overshoots the peaks by
+    30-60 %: 12 % of accelerometer_y is g sin(roll), and the linear tires give about 10 %
+    less force than the prototype at the true slips), axle forces 146 / 68 N (peaks 6.3 /
+    4.7 kN); the filter's mean sideslip std, 0.00047 rad, is ten times too small: the
+    default process noise does not cover these model errors. The bounds are 1.3 times the
+    measured values.
+    """
+    from observer.car.single_track import demonstrate_on_run
+
+    run = _cached_lane_change_run()
+    if run is None:
+        pytest.skip("no cached prototype run of the default maneuver (python -m studies.prototype)")
+    s = demonstrate_on_run(run, PARAMS, 11.0, 19.0)
+    assert s["v_x_rms"] < 0.03 and s["r_rms"] < 0.0026
+    assert s["sideslip_rad_rms"] < 0.006 and s["sideslip_rad_max"] < 0.015
+    assert s["lateral_force_front_N_rms"] < 200.0 and s["lateral_force_rear_N_rms"] < 90.0

@@ -45,19 +45,27 @@ Measurements, ``h(x, u)``, one row per channel used::
 
     gyro_z          = r
     accelerometer_y = g_phi Y / m + rho_x r' - rho_y r^2
-    wheel_speed_fl  = ((v_x - r t_f / 2) cos(delta) + (v_y + a r) sin(delta)) / R_f
-    wheel_speed_fr  = ((v_x + r t_f / 2) cos(delta) + (v_y + a r) sin(delta)) / R_f
-    wheel_speed_rl  = (v_x - r t_r / 2) / R_r
-    wheel_speed_rr  = (v_x + r t_r / 2) / R_r
+    wheel_speed_i   = (v_e,i + kappa_i D) / R_i
+    v_e,fl = (v_x - r t_f / 2) cos(delta) + (v_y + a r) sin(delta)
+    v_e,fr = (v_x + r t_f / 2) cos(delta) + (v_y + a r) sin(delta)
+    v_e,rl = v_x - r t_r / 2,   v_e,rr = v_x + r t_r / 2
 
 ``g_phi = 1 + g k_phi``: the chassis-frame accelerometer also sees ``g sin(phi)`` of the
 roll ``phi``; with a roll gradient ``k_phi`` (rad per m/s^2, ``phi = k_phi Y / m`` in a
 steady turn) this is compensated; the default ``k_phi = 0`` does *not* compensate it (the
-model has no roll; see :meth:`SingleTrackParameters.from_parameters`). Pitch is not
-compensated either: ``f_x`` carries ``g sin(theta)`` under squat and dive into ``v_x'``,
-which the wheel speeds correct. ``R`` is the tire law's free-rolling radius (the loaded
-radius at the static wheel load): the wheel-speed rows ignore the longitudinal slip,
-which is what the wheel-speed noise covers.
+model has no roll and the file gives no roll gradient; on the prototype's double lane
+change ``g sin(phi)`` is about 12 % of ``accelerometer_y``). Pitch is not compensated
+either: ``f_x`` carries ``g sin(theta)`` under squat and dive into ``v_x'``, which the wheel
+speeds correct.
+
+``R_i`` is the tire law's free-rolling radius, which in ``vehicle/tire.py`` is the loaded
+radius ``r0 - F_z / k_z``: the static one (``R_f``, ``R_r``) changed by the load transfer
+(lateral ``Y_axle h / t`` per axle, longitudinal ``m f_x h / L``), and ``kappa_i`` the
+driven (rear) wheels' slip ratio ``F_x / (C_kappa F_z)`` with ``F_x = m f_x / 2``
+(:func:`wheel_speeds`). Both can be switched off
+(:meth:`SingleTrackParameters.from_parameters`), leaving the plain
+``wheel_speed_i = v_e,i / R_axle``; without them the left-right difference of the wheel
+speeds, 3 % at 6 m/s^2, contradicts the gyro.
 
 Discretisation at the sample period ``dt`` (explicit Euler, exact Jacobian)::
 
@@ -77,7 +85,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
@@ -249,6 +257,21 @@ class SingleTrackParameters:
         ``v_min`` of the slip-angle guard.
     roll_gravity_factor
         ``g_phi = 1 + g k_phi`` of the ``accelerometer_y`` row (1: no roll compensation).
+    cg_height_m
+        ``h``: CoM of all bodies above the road at design.
+    radius_load_compliance_m_per_N
+        ``c_z = 1 / k_z``: the tire law's loaded radius is its free-rolling radius, so
+        each wheel's radius follows its load; load transfer (lateral ``Y_axle h / t`` per
+        axle, roll stiffness distribution not modelled; longitudinal ``m f_x h / L``)
+        changes the wheel speeds by up to 3 % at 6 m/s^2. 0: radii fixed at the static
+        ones.
+    rear_drive_slip
+        The rear wheels drive (the maneuver's ``rear_torque_N_m``): their slip ratio
+        ``kappa = F_x / (C_kappa F_z)`` with ``F_x = m f_x / 2`` enters their rows.
+    longitudinal_stiffness_per_unit_load
+        ``C_kappa`` of the tire law.
+    static_load_rear_N
+        ``F_zr_static``: static rear axle load.
     """
 
     mass_kg: float
@@ -265,16 +288,26 @@ class SingleTrackParameters:
     imu_offset_m: tuple[float, float] = (0.0, 0.0)
     min_speed_m_s: float = 2.5
     roll_gravity_factor: float = 1.0
+    cg_height_m: float = 0.55
+    radius_load_compliance_m_per_N: float = 0.0
+    rear_drive_slip: bool = False
+    longitudinal_stiffness_per_unit_load: float = 22.0
+    static_load_rear_N: float = 6000.0
 
     def __post_init__(self) -> None:
         positive = ("mass_kg", "yaw_inertia_kg_m2", "a_m", "b_m",
                     "cornering_stiffness_front_N_per_rad", "cornering_stiffness_rear_N_per_rad",
                     "track_front_m", "track_rear_m", "rolling_radius_front_m",
-                    "rolling_radius_rear_m", "min_speed_m_s", "roll_gravity_factor")
+                    "rolling_radius_rear_m", "min_speed_m_s", "roll_gravity_factor",
+                    "cg_height_m", "longitudinal_stiffness_per_unit_load", "static_load_rear_N")
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"SingleTrackParameters.{name} must be finite and > 0, got {value!r}")
+        if not (math.isfinite(self.radius_load_compliance_m_per_N)
+                and self.radius_load_compliance_m_per_N >= 0.0):
+            raise ValueError(f"radius_load_compliance_m_per_N must be finite and >= 0, "
+                             f"got {self.radius_load_compliance_m_per_N!r}")
         if not math.isfinite(self.steering_ratio_rad_per_m):
             raise ValueError(f"steering_ratio_rad_per_m must be finite, got {self.steering_ratio_rad_per_m!r}")
 
@@ -297,6 +330,8 @@ class SingleTrackParameters:
         imu_position_m: tuple[float, float, float] | None = None,
         roll_gradient_rad_per_m_s2: float = 0.0,
         steering_half_range_m: float = 0.02,
+        load_transfer_radius: bool = True,
+        rear_drive_slip: bool = True,
     ) -> SingleTrackParameters:
         """Derive the bicycle model from the car's parameter file.
 
@@ -311,6 +346,10 @@ class SingleTrackParameters:
             ``k_phi`` for ``g_phi = 1 + g k_phi``; default 0, no roll compensation.
         steering_half_range_m
             Range of the steering-ratio fit (:func:`steering_ratio`).
+        load_transfer_radius
+            Wheel radii under load transfer (``c_z = 1 / k_z``), else fixed (``c_z = 0``).
+        rear_drive_slip
+            The rear wheels' drive slip in their rows.
         """
         com = car_centre_of_mass(params)
         a = float(-com[0])                 # the design frame's origin is on the front axle
@@ -335,6 +374,12 @@ class SingleTrackParameters:
             imu_offset_m=(float(imu_position_m[0] - com[0]), float(imu_position_m[1] - com[1])),
             min_speed_m_s=params.tire.slip_regularization_speed_m_per_s,
             roll_gravity_factor=1.0 + params.gravity_m_per_s2 * roll_gradient_rad_per_m_s2,
+            cg_height_m=float(com[2] + params.ride_height_m),
+            radius_load_compliance_m_per_N=(
+                1.0 / params.tire.vertical_stiffness_N_per_m if load_transfer_radius else 0.0),
+            rear_drive_slip=rear_drive_slip,
+            longitudinal_stiffness_per_unit_load=params.tire.longitudinal_stiffness_per_unit_load,
+            static_load_rear_N=load_r,
         )
 
 
@@ -408,34 +453,71 @@ def discrete_step(model: SingleTrackParameters, x: np.ndarray, delta: float, f_x
     return np.asarray(x, float) + dt * f, np.eye(3) + dt * jac
 
 
-def measurement(model: SingleTrackParameters, x: np.ndarray,
-                delta: float) -> tuple[np.ndarray, np.ndarray]:
+def wheel_speeds(model: SingleTrackParameters, x: np.ndarray, delta: float,
+                 f_x: float) -> tuple[np.ndarray, np.ndarray]:
+    """The four wheel-speed rows ``omega_i = (v_e,i + kappa_i D) / R_i`` and their gradients (4 x 3).
+
+    ``v_e,i`` is the wheel centre's velocity along the wheel's heading (front wheels turned
+    by ``delta``), ``D = sqrt(v_x^2 + v_min^2)``, ``kappa_i`` the drive slip and ``R_i`` the
+    loaded radius under load transfer (see :class:`SingleTrackParameters`)::
+
+        R_i = R_axle + c_z (s_i Y_axle h / t_axle + l_i m f_x h / (2 L))
+        kappa_rear = m f_x / (2 C_kappa F_z,r),  F_z,r = (F_zr_static + m f_x h / L) / 2
+
+    with ``s_i = +1`` left, ``-1`` right, ``l_i = +1`` front, ``-1`` rear,
+    ``Y_front = F_yf cos(delta)``, ``Y_rear = F_yr``.
+    """
+    v_x, v_y, r = (float(v) for v in x)
+    c, s = math.cos(delta), math.sin(delta)
+    m, h, c_z = model.mass_kg, model.cg_height_m, model.radius_load_compliance_m_per_N
+    half_f, half_r = 0.5 * model.track_front_m, 0.5 * model.track_rear_m
+    lat_f = v_y + model.a_m * r
+    forces = axle_forces(model, x, delta)
+    pitch = c_z * m * f_x * h / (2.0 * model.wheelbase_m)
+    ahead = np.array([[c, s, -half_f * c + model.a_m * s], [c, s, half_f * c + model.a_m * s],
+                      [1.0, 0.0, -half_r], [1.0, 0.0, half_r]])
+    v_e = np.array([(v_x - r * half_f) * c + lat_f * s, (v_x + r * half_f) * c + lat_f * s,
+                    v_x - r * half_r, v_x + r * half_r])
+    roll_f = c_z * h / model.track_front_m * c
+    roll_r = c_z * h / model.track_rear_m
+    radius = np.array([
+        model.rolling_radius_front_m + pitch + roll_f * forces.front,
+        model.rolling_radius_front_m + pitch - roll_f * forces.front,
+        model.rolling_radius_rear_m - pitch + roll_r * forces.rear,
+        model.rolling_radius_rear_m - pitch - roll_r * forces.rear,
+    ])
+    d_radius = np.array([roll_f * forces.d_front, -roll_f * forces.d_front,
+                         roll_r * forces.d_rear, -roll_r * forces.d_rear])
+    d = math.sqrt(v_x * v_x + model.min_speed_m_s ** 2)
+    kappa = np.zeros(4)
+    if model.rear_drive_slip:
+        load = 0.5 * (model.static_load_rear_N + m * f_x * h / model.wheelbase_m)
+        kappa[2:] = 0.5 * m * f_x / (model.longitudinal_stiffness_per_unit_load * load)
+    numerator = v_e + kappa * d
+    d_numerator = ahead + np.outer(kappa * v_x / d, [1.0, 0.0, 0.0])
+    omega = numerator / radius
+    d_omega = d_numerator / radius[:, None] - (omega / radius)[:, None] * d_radius
+    return omega, d_omega
+
+
+def measurement(model: SingleTrackParameters, x: np.ndarray, delta: float,
+                f_x: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """``h(x, u)`` and ``dh/dx`` (6 x 3) of :data:`MEASUREMENT_CHANNELS`."""
     x = np.asarray(x, float)
-    v_x, v_y, r = x
+    r = float(x[2])
     rho_x, rho_y = model.imu_offset_m
     lateral, yaw, d_lateral, d_yaw = _yaw_and_lateral(model, x, delta)
     i_z, m = model.yaw_inertia_kg_m2, model.mass_kg
-    c, s = math.cos(delta), math.sin(delta)
-    half_f, half_r = 0.5 * model.track_front_m, 0.5 * model.track_rear_m
-    r_f, r_r = model.rolling_radius_front_m, model.rolling_radius_rear_m
-    lat_f = v_y + model.a_m * r
-    h = np.array([
-        r,
-        model.roll_gravity_factor * lateral / m + rho_x * yaw / i_z - rho_y * r * r,
-        ((v_x - r * half_f) * c + lat_f * s) / r_f,
-        ((v_x + r * half_f) * c + lat_f * s) / r_f,
-        (v_x - r * half_r) / r_r,
-        (v_x + r * half_r) / r_r,
+    omega, d_omega = wheel_speeds(model, x, delta, f_x)
+    h = np.concatenate([
+        [r, model.roll_gravity_factor * lateral / m + rho_x * yaw / i_z - rho_y * r * r],
+        omega,
     ])
-    jac = np.array([
+    jac = np.vstack([
         [0.0, 0.0, 1.0],
         model.roll_gravity_factor * d_lateral / m + rho_x * d_yaw / i_z
         - np.array([0.0, 0.0, 2.0 * rho_y * r]),
-        [c / r_f, s / r_f, (-half_f * c + model.a_m * s) / r_f],
-        [c / r_f, s / r_f, (half_f * c + model.a_m * s) / r_f],
-        [1.0 / r_r, 0.0, -half_r / r_r],
-        [1.0 / r_r, 0.0, half_r / r_r],
+        d_omega,
     ])
     return h, jac
 
@@ -608,6 +690,26 @@ class SingleTrackEKF:
         """The filter on :meth:`SingleTrackParameters.from_parameters` of ``params``."""
         return cls(SingleTrackParameters.from_parameters(params), **kwargs)
 
+    @classmethod
+    def from_sensor_parameters(cls, params: VehicleParameters, **kwargs) -> SingleTrackEKF:
+        """The filter with its measurement stds from ``params.sensors`` (the parameter file).
+
+        Each std is the channel's white noise and its quantization in quadrature,
+        ``sqrt(noise_std^2 + resolution^2 / 12)``, of ``accelerometer_y``, ``gyro_z`` and
+        the wheel speeds (the largest of the four). The sensors' biases are not in ``R``:
+        the three-state filter has no bias states, and a bias is no white noise. Other
+        keyword arguments go to the constructor (and override these).
+        """
+        sensors = params.sensors
+
+        def std(noise, channel: int) -> float:
+            return float(math.hypot(noise.noise_std[channel], noise.resolution / math.sqrt(12.0)))
+
+        wheel = max(std(sensors.wheel_speed, i) for i in range(len(sensors.wheel_speed.noise_std)))
+        stds = {"accelerometer_std": std(sensors.accelerometer, 1),
+                "gyro_std": std(sensors.gyro, 2), "wheel_speed_std": wheel}
+        return cls.from_parameters(params, **{**stds, **kwargs})
+
     @property
     def x(self) -> np.ndarray:
         """Current state ``(v_x, v_y, r)`` (a copy)."""
@@ -723,14 +825,14 @@ class SingleTrackEKF:
 
     def _correct(self, z: np.ndarray, rows: np.ndarray) -> None:
         """filterpy's EKF update on the rows present, with their block of ``R``."""
-        delta = self.delta
+        delta, f_x = self.delta, self._f_x
         model = self.model
 
         def h_jacobian(x: np.ndarray) -> np.ndarray:
-            return measurement(model, x.reshape(3), delta)[1][rows]
+            return measurement(model, x.reshape(3), delta, f_x)[1][rows]
 
         def h_x(x: np.ndarray) -> np.ndarray:
-            return measurement(model, x.reshape(3), delta)[0][rows].reshape(-1, 1)
+            return measurement(model, x.reshape(3), delta, f_x)[0][rows].reshape(-1, 1)
 
         self.kf.update(z.reshape(-1, 1), h_jacobian, h_x, R=np.diag(self._stds[rows] ** 2))
 
@@ -742,3 +844,97 @@ def _positive3(name: str, values, *, allow_zero: bool = False, any_sign: bool = 
     if not any_sign and (np.any(arr < 0.0) or (not allow_zero and np.any(arr == 0.0))):
         raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {values!r}")
     return arr
+
+
+# --------------------------------------------------------------------------------------
+# Demonstration on a recorded run of the car (not a study)
+# --------------------------------------------------------------------------------------
+#: the sensor groups the filter reads (the multibody observer's ``esc`` set)
+ESC_GROUPS: tuple[str, ...] = ("accelerometer", "gyro", "wheel_speed", "steering")
+
+
+def sensors_from_run(run, params: VehicleParameters) -> tuple[dict[str, np.ndarray], tuple[float, float, float]]:
+    """The ``esc`` groups of a :class:`vehicle.run.VehicleRun` as ``(N, k)`` arrays, and the IMU point.
+
+    The run's own ``sensors`` when it has all of :data:`ESC_GROUPS` (the IMU then at
+    ``params.sensors.imu_m``); otherwise the true channels from its reference motion, with
+    ``A`` = ``run.chassis_rotation`` (columns: the chassis axes, ground frame) and the IMU
+    at the chassis CoM: ``accelerometer = A^T (a_com - g)``, ``gyro = A^T omega``,
+    ``wheel_speed`` the central difference of the ``theta_*`` channels, ``steering`` the
+    achieved rack displacement.
+    """
+    own = getattr(run, "sensors", None) or {}
+    if all(group in own for group in ESC_GROUPS):
+        return {g: np.asarray(own[g], float) for g in ESC_GROUPS}, tuple(params.sensors.imu_m)
+    rot_t = np.transpose(run.chassis_rotation, (0, 2, 1))
+    gravity = np.array([0.0, 0.0, -params.gravity_m_per_s2])
+    theta = run.channels[:, list(run.channel_names).index("theta_fl"):][:, :4]
+    samples = {
+        "accelerometer": np.einsum("nij,nj->ni", rot_t, run.com_acceleration - gravity),
+        "gyro": np.einsum("nij,nj->ni", rot_t, run.chassis_angular_velocity),
+        "wheel_speed": np.gradient(theta, run.time, axis=0),
+        "steering": np.asarray(run.rack, float).reshape(-1, 1),
+    }
+    return samples, tuple(params.chassis.com_m)
+
+
+def reference_from_run(run, params: VehicleParameters) -> dict[str, np.ndarray]:
+    """True ``v_x``, ``v_y`` (car CoM, chassis axes), ``r``, sideslip and axle forces of a run.
+
+    The chassis CoM's velocity carried to the CoM of all bodies (``+ r e_z x (G - G_ch)``,
+    design offsets); the axle forces are the tire forces' chassis-y components summed per
+    axle (``F_yf cos(delta) + F_xf sin(delta)`` for the front).
+    """
+    rot_t = np.transpose(run.chassis_rotation, (0, 2, 1))
+    v = np.einsum("nij,nj->ni", rot_t, run.com_velocity)
+    omega = np.einsum("nij,nj->ni", rot_t, run.chassis_angular_velocity)
+    offset = car_centre_of_mass(params) - np.asarray(params.chassis.com_m)
+    r = omega[:, 2]
+    v_x, v_y = v[:, 0] - r * offset[1], v[:, 1] + r * offset[0]
+    force = np.einsum("nij,nkj->nki", rot_t, run.tire_force)
+    return {
+        "v_x": v_x, "v_y": v_y, "r": r, "sideslip_rad": np.arctan2(v_y, v_x),
+        "lateral_force_front_N": force[:, 0, 1] + force[:, 1, 1],
+        "lateral_force_rear_N": force[:, 2, 1] + force[:, 3, 1],
+    }
+
+
+def filter_samples(ekf: SingleTrackEKF, time: np.ndarray,
+                   samples: Mapping[str, np.ndarray]) -> list[SingleTrackEstimate]:
+    """Feed ``ekf`` the rows of ``samples`` (group -> ``(N, k)``) at ``time`` (``(N,)``), in order."""
+    return [ekf.update(float(t), {g: v[i] for g, v in samples.items()}) for i, t in enumerate(time)]
+
+
+def demonstrate_on_run(run, params: VehicleParameters, t_start: float, t_end: float,
+                       **filter_kwargs) -> dict[str, float]:
+    """Run the filter on ``[t_start, t_end]`` of a recorded run; RMS and max errors against its truth.
+
+    The filter starts at ``t_start`` from the first sample (:class:`SingleTrackEKF`,
+    ``x0=None``), on the run's step. Returns ``{quantity}_rms`` and ``{quantity}_max`` for
+    ``v_x``, ``v_y``, ``r``, ``sideslip_rad``, ``lateral_force_front_N`` (estimate resolved on
+    the chassis y axis, ``F_yf cos(delta)``) and ``lateral_force_rear_N``, and
+    ``sideslip_std_rad_mean``, the filter's mean reported sideslip std.
+    """
+    samples, imu = sensors_from_run(run, params)
+    keep = (run.time >= t_start - 1e-9) & (run.time <= t_end + 1e-9)
+    if keep.sum() < 2:
+        raise ValueError(f"[{t_start!r}, {t_end!r}] s keeps fewer than two samples of the run")
+    time = run.time[keep]
+    model = SingleTrackParameters.from_parameters(params, imu_position_m=imu)
+    ekf = SingleTrackEKF(model, dt=float(run.dt), t0=float(time[0]), **filter_kwargs)
+    estimates = filter_samples(ekf, time, {g: v[keep] for g, v in samples.items()})
+    truth = {k: v[keep] for k, v in reference_from_run(run, params).items()}
+    est = {
+        "v_x": [e.v_x for e in estimates], "v_y": [e.v_y for e in estimates],
+        "r": [e.r for e in estimates], "sideslip_rad": [e.sideslip_rad for e in estimates],
+        "lateral_force_front_N": [e.lateral_force_front_N * math.cos(e.delta_rad) for e in estimates],
+        "lateral_force_rear_N": [e.lateral_force_rear_N for e in estimates],
+    }
+    summary: dict[str, float] = {}
+    for key, values in est.items():
+        err = np.asarray(values) - truth[key]
+        summary[f"{key}_rms"] = float(np.sqrt(np.mean(err ** 2)))
+        summary[f"{key}_max"] = float(np.max(np.abs(err)))
+        summary[f"{key}_true_max"] = float(np.max(np.abs(truth[key])))
+    summary["sideslip_std_rad_mean"] = float(np.mean([e.sideslip_std_rad for e in estimates]))
+    return summary
