@@ -31,6 +31,10 @@ Time-only inputs (rack displacement, torque) are set once per step in a pre-step
 function at the step's end time, which is exact for the implicit integrator.
 The 14 dynamic degrees of freedom are those of the paper; the rack's is driven.
 
+The car's sensors (``vehicle.measurements.SENSOR_CHANNELS``: accelerometer and gyro at the
+IMU, wheel speeds, rack, springs, GNSS antenna position and velocity) are Exudyn sensors
+(:meth:`Prototype._build_car_sensors`); the run carries them in ``VehicleRun.sensors``.
+
 Ctrl-C during a solve: Exudyn catches a ``KeyboardInterrupt`` raised inside a Python user
 function (Python raises it in whichever callback runs when SIGINT arrives: tire, drive,
 anti-roll bar, pre-step) and turns it into a failed solve, a ``RuntimeError`` "Error in
@@ -488,10 +492,10 @@ class Prototype:
         * ``gyro``: ``SensorBody(chassis, AngularVelocityLocal)``, ``A^T omega``;
         * ``gnss_pos``, ``gnss_vel``: ``SensorBody(chassis, r_gnss, Position | Velocity)``,
           ground frame;
-        * ``wheel_omega_local_<corner>``: ``SensorBody(wheel, AngularVelocityLocal)``,
-          ``A_w^T omega_w``, and ``knuckle_omega_<corner>``: ``SensorBody(knuckle,
-          AngularVelocity)``, ground frame; the spin rate relative to the knuckle is
-          formed in :meth:`_car_sensor_values`.
+        * ``knuckle_omega_<corner>``: ``SensorBody(knuckle, AngularVelocity)``, ground
+          frame; with the wheel's (``wheel_omega_<corner>``, ground frame) and its
+          rotation matrix (``wheel_rot_<corner>``) it gives the spin rate relative to the
+          knuckle in :meth:`_car_sensor_values`.
 
         The rack (``rack``: ``SensorMarker`` ``Coordinates`` of the chassis-rack relative
         translation marker) and the springs (``spring_<corner>``: ``SensorObject``
@@ -509,8 +513,6 @@ class Prototype:
         s["gnss_vel"] = mbs.AddSensor(SensorBody(bodyNumber=self.chassis, localPosition=r_gnss,
                                                  outputVariableType=_OV.Velocity, storeInternal=True))
         for c in self._corners:
-            s[f"wheel_omega_local_{c.name}"] = mbs.AddSensor(SensorBody(
-                bodyNumber=c.wheel, outputVariableType=_OV.AngularVelocityLocal, storeInternal=True))
             s[f"knuckle_omega_{c.name}"] = mbs.AddSensor(SensorBody(
                 bodyNumber=c.knuckle, outputVariableType=_OV.AngularVelocity, storeInternal=True))
 
@@ -681,17 +683,17 @@ class Prototype:
             * accelerometer ``f = A^T (a_P - g) = A^T a_P + gravity A^T e_z`` with
               ``g = (0, 0, -gravity)``; ``A^T e_z`` is the third row of ``A``;
             * wheel speed ``omega_rel = e_y . A_w^T (omega_w - omega_k)
-              = (A_w^T omega_w)_y - A_w[:, 1] . omega_k``: the rate of the wheel about its
-              spin axis (the wheel frame's local y, the revolute joint's axis) relative to
-              the knuckle, i.e. ``d theta / dt`` of :func:`relative_spin_angle`.
+              = A_w[:, 1] . (omega_w - omega_k)``: the rate of the wheel about its spin axis
+              (the wheel frame's local y, the revolute joint's axis) relative to the
+              knuckle, i.e. ``d theta / dt`` of :func:`relative_spin_angle`.
         """
         gravity = self.params.gravity_m_per_s2
         spin = []
         for name in CORNERS:
             a_w = self._data(f"wheel_rot_{name}")[:, 1:].reshape(-1, 3, 3)
-            omega_w_local = self._data(f"wheel_omega_local_{name}")[:, 1:]
+            omega_w = self._data(f"wheel_omega_{name}")[:, 1:]
             omega_k = self._data(f"knuckle_omega_{name}")[:, 1:]
-            spin.append(omega_w_local[:, 1] - np.einsum("ni,ni->n", a_w[:, :, 1], omega_k))
+            spin.append(np.einsum("ni,ni->n", a_w[:, :, 1], omega_w - omega_k))
         values = {
             "accelerometer": self._data("imu_acc")[:, 1:] + gravity * rot[:, 2, :],
             "gyro": self._data("gyro")[:, 1:],
