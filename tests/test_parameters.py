@@ -385,3 +385,79 @@ def test_a_sensor_point_on_the_outline_is_accepted(raw):
     roof = p.overall_height_m - p.ride_height_m
     data = _with(raw, "sensors.gnss_antenna_m", [p.front_overhang_m, -0.5 * p.overall_width_m, roof])
     assert parameters_from_dict(data).sensors.gnss_antenna_m[2] == pytest.approx(roof)
+
+
+# --------------------------------------------------------------------------------------
+# Sensors: error models (issue 9, item 3)
+# --------------------------------------------------------------------------------------
+def test_sensor_error_models_load_per_group_and_grade():
+    s = load_parameters().sensors
+    std, rtk = s.noise("standard"), s.noise("rtk")
+    assert set(std) == {"accelerometer", "gyro", "wheel_speed", "steering", "suspension",
+                        "gnss_position", "gnss_velocity"}
+    assert std["accelerometer"].noise_std == pytest.approx((6e-3 * 9.80665,) * 3, rel=1e-3)   # SMI700 6 mg
+    assert std["gyro"].noise_std == pytest.approx((np.radians(0.1),) * 3, rel=1e-3)          # 0.1 deg/s
+    assert std["gnss_position"].sample_period_s == rtk["gnss_position"].sample_period_s == 0.1
+    assert len(std["gnss_position"].bias_std) == 3 and rtk["gnss_position"].noise_std[0] < 0.01
+    assert std["wheel_speed"].cutoff == pytest.approx(0.556 / 0.3215)
+    assert std["accelerometer"].cutoff == 0.0
+    assert s.drive_torque.gain_std == 0.05
+    assert load_parameters(variant="model").sensors == s
+    with pytest.raises(ParameterError, match="unknown GNSS grade 'ppp'"):
+        s.noise("ppp")
+
+
+@pytest.mark.parametrize(
+    "path, value, delete, message",
+    [
+        ("sensors.gyro.noise_std_rad_per_s", -1e-3, False, "'sensors.gyro.noise_std_rad_per_s' must be >= 0, got -0.001"),
+        ("sensors.gnss.rtk.position.bias_std_m", [0.01, 0.01, -0.02], False,
+         "'sensors.gnss.rtk.position.bias_std_m[2]' must be >= 0, got -0.02"),
+        ("sensors.gnss.rtk.position.bias_std_m", [0.01, 0.01], False,
+         "'sensors.gnss.rtk.position.bias_std_m' must be a number or an array of 3 numbers (one per channel), "
+         "got 2 entries"),
+        ("sensors.suspension.noise_std_m", "0.5 mm", False, "'sensors.suspension.noise_std_m' must be a number, got '0.5 mm'"),
+        ("sensors.accelerometer.sample_period_s", 0.0, False, "'sensors.accelerometer.sample_period_s' must be > 0"),
+        ("sensors.wheel_speed.cutoff_speed_m_per_s", -0.5, False,
+         "'sensors.wheel_speed.cutoff_speed_m_per_s' must be >= 0"),
+        ("sensors.steering.resolution_m", float("nan"), False, "'sensors.steering.resolution_m' must be finite"),
+        ("sensors.gnss.rtk", None, True, "missing key 'sensors.gnss.rtk'"),
+        ("sensors.gnss.standard.velocity", None, True, "missing key 'sensors.gnss.standard.velocity'"),
+        ("sensors.drive_torque.gain_std", 0.5, False, "'sensors.drive_torque.gain_std' = 0.5 must be < 0.5"),
+        ("sensors.drive_torque.offset_std_N_m", None, True, "missing key 'sensors.drive_torque.offset_std_N_m'"),
+        # a cut-off only where it applies
+        ("sensors.gyro.cutoff_speed_m_per_s", 0.5, False, "unknown key 'sensors.gyro.cutoff_speed_m_per_s'"),
+    ],
+)
+def test_sensor_error_model_errors_name_the_dotted_key(raw, path, value, delete, message):
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        parameters_from_dict(_with(raw, path, value, delete))
+
+
+@pytest.mark.parametrize(
+    "path, new, message",
+    [
+        # another unit: the key with the group's unit suggested
+        ("sensors.gyro.noise_std_rad_per_s", "noise_std_deg_per_s",
+         "unknown key 'sensors.gyro.noise_std_deg_per_s' (did you mean 'sensors.gyro.noise_std_rad_per_s'?)"),
+        ("sensors.accelerometer.bias_std_m_per_s2", "bias_std_mg",
+         "unknown key 'sensors.accelerometer.bias_std_mg' (did you mean 'sensors.accelerometer.bias_std_m_per_s2'?)"),
+        ("sensors.wheel_speed.cutoff_speed_m_per_s", "cutoff_speed_km_per_h",
+         "unknown key 'sensors.wheel_speed.cutoff_speed_km_per_h' (did you mean "
+         "'sensors.wheel_speed.cutoff_speed_m_per_s'?)"),
+        ("sensors.gnss.rtk", "rtx", "unknown key 'sensors.gnss.rtx' (did you mean 'sensors.gnss.rtk'?)"),
+        ("sensors.gnss.standard.velocity.noise_std_m_per_s", "noise_std_m",
+         "unknown key 'sensors.gnss.standard.velocity.noise_std_m' (did you mean "
+         "'sensors.gnss.standard.velocity.noise_std_m_per_s'?)"),
+        ("sensors.drive_torque.offset_std_N_m", "offset_std_Nm",
+         "unknown key 'sensors.drive_torque.offset_std_Nm' (did you mean 'sensors.drive_torque.offset_std_N_m'?)"),
+    ],
+)
+def test_unknown_sensor_error_key_is_named_with_the_closest(raw, path, new, message):
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        parameters_from_dict(renamed(raw, path, new))
+
+
+def test_a_per_channel_figure_may_be_one_number(raw):
+    data = _with(raw, "sensors.gnss.rtk.position.noise_std_m", 0.01)
+    assert parameters_from_dict(data).sensors.gnss_rtk.position.noise_std == (0.01, 0.01, 0.01)

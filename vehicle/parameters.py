@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from vehicle.measurements import SENSOR_CHANNELS
 from vehicle.toml_file import check_keys, dotted, number, numeric_array, read_toml
 
 DEFAULT_PARAMETER_FILE = Path(__file__).parent / "data" / "passat.toml"
@@ -171,18 +172,106 @@ class TireData:
 
 
 @dataclass(frozen=True)
+class SensorNoise:
+    """Error model of one sensor group (``[sensors.<group>]``; vehicle/sensor_noise.py).
+
+    Every value is in the group's unit, :data:`vehicle.measurements.SENSOR_UNITS`. A
+    channel ``j`` sampled at row ``i`` reads
+    ``y_ij = r round((x_ij + b_j + n_ij) / r)``, with the bias ``b_j ~ N(0, bias_std[j]^2)``
+    drawn once per run, the white noise ``n_ij ~ N(0, noise_std[j]^2)`` drawn per sample
+    and the resolution ``r`` (``r = 0``: no rounding). A wheel speed with
+    ``|x_ij| < cutoff`` has no sample (NaN).
+
+    Attributes
+    ----------
+    group
+        The sensor group, a key of :data:`vehicle.measurements.SENSOR_CHANNELS`.
+    sample_period_s
+        Time between samples.
+    noise_std, bias_std
+        One figure per channel of the group, in its order.
+    resolution
+        Quantization step, 0 for none.
+    cutoff
+        Wheel speeds only: spin rate below which the sensor has no signal (rad/s), the
+        file's ``cutoff_speed_m_per_s`` divided by ``tire.unloaded_radius_m``; 0 elsewhere.
+    """
+
+    group: str
+    sample_period_s: float
+    noise_std: tuple[float, ...]
+    bias_std: tuple[float, ...]
+    resolution: float
+    cutoff: float = 0.0
+
+
+@dataclass(frozen=True)
+class GnssGrade:
+    """A GNSS receiver grade: the error models of its position and velocity."""
+
+    position: SensorNoise
+    velocity: SensorNoise
+
+
+@dataclass(frozen=True)
+class DriveTorqueEstimate:
+    """Error model of the drive torque the engine ECU reports (an engine-map estimate).
+
+    ``T_est = r round(((1 + g) T + c) / r)``, sampled every ``sample_period_s``, with the
+    gain error ``g ~ N(0, gain_std^2)`` and the offset ``c ~ N(0, offset_std_N_m^2)`` drawn
+    once per run (vehicle/sensor_noise.py); ``r = resolution_N_m``, 0 for none.
+    """
+
+    sample_period_s: float
+    gain_std: float
+    offset_std_N_m: float
+    resolution_N_m: float
+
+
+#: The GNSS grades of ``[sensors.gnss]``.
+GNSS_GRADES: tuple[str, ...] = ("standard", "rtk")
+
+
+@dataclass(frozen=True)
 class SensorData:
-    """Where the car's sensors sit (design frame, m), ``[sensors]`` of the parameter file.
+    """The car's sensors, ``[sensors]`` of the parameter file: where they sit, their errors.
 
     The measured quantities themselves are defined in
     :data:`vehicle.measurements.SENSOR_CHANNELS`: the accelerometer and the gyro are the
     IMU at ``imu_m`` (chassis-fixed), ``gnss_position`` and ``gnss_velocity`` the GNSS
-    antenna's phase centre at ``gnss_antenna_m`` (chassis-fixed). Both points lie inside
-    the car's outline (:func:`_check_inside_outline`).
+    antenna's phase centre at ``gnss_antenna_m`` (chassis-fixed); both points in the
+    design frame (m), inside the car's outline (:func:`_check_inside_outline`). The error
+    models are :class:`SensorNoise` per group, GNSS in the grades of :data:`GNSS_GRADES`;
+    :meth:`noise` gathers them for :func:`vehicle.sensor_noise.measured_samples`.
     """
 
     imu_m: Vector3
     gnss_antenna_m: Vector3
+    accelerometer: SensorNoise
+    gyro: SensorNoise
+    wheel_speed: SensorNoise
+    steering: SensorNoise
+    suspension: SensorNoise
+    gnss_standard: GnssGrade
+    gnss_rtk: GnssGrade
+    drive_torque: DriveTorqueEstimate
+
+    def noise(self, gnss: str = "standard") -> dict[str, SensorNoise]:
+        """Error model of every sensor group ('paper' excepted), GNSS of grade ``gnss``."""
+        if gnss not in GNSS_GRADES:
+            raise ParameterError(
+                f"unknown GNSS grade {gnss!r}: use one of {', '.join(GNSS_GRADES)}"
+            )
+        grade: GnssGrade = getattr(self, f"gnss_{gnss}")
+        return {
+            "accelerometer": self.accelerometer,
+            "gyro": self.gyro,
+            "wheel_speed": self.wheel_speed,
+            "steering": self.steering,
+            "suspension": self.suspension,
+            "gnss_position": grade.position,
+            "gnss_velocity": grade.velocity,
+        }
 
 
 @dataclass(frozen=True)
@@ -269,7 +358,15 @@ _TIRE_KEYS = (
     "slip_regularization_speed_m_per_s", "rolling_resistance_smoothing_m_per_s",
 )
 _SENSOR_POINTS = ("imu_m", "gnss_antenna_m")
-_SENSORS_KEYS = _SENSOR_POINTS
+#: unit suffix of the keys of each sensor group's table (its unit, SENSOR_UNITS)
+_SENSOR_SUFFIX = {
+    "accelerometer": "m_per_s2", "gyro": "rad_per_s", "wheel_speed": "rad_per_s",
+    "steering": "m", "suspension": "m", "gnss_position": "m", "gnss_velocity": "m_per_s",
+}
+_SENSOR_GROUP_TABLES = ("accelerometer", "gyro", "wheel_speed", "steering", "suspension")
+_SENSORS_KEYS = (*_SENSOR_POINTS, *_SENSOR_GROUP_TABLES, "gnss", "drive_torque")
+_GNSS_GRADE_KEYS = ("position", "velocity")
+_DRIVE_TORQUE_KEYS = ("sample_period_s", "gain_std", "offset_std_N_m", "resolution_N_m")
 
 
 class _Table:
@@ -638,8 +735,88 @@ def _tire(t: _Table) -> TireData:
     return tire
 
 
-def _sensors(t: _Table) -> SensorData:
-    data = SensorData(**{name: t.vector3(name) for name in _SENSOR_POINTS})
+def _noise_keys(group: str) -> tuple[str, ...]:
+    suffix = _SENSOR_SUFFIX[group]
+    keys = ("sample_period_s", f"noise_std_{suffix}", f"bias_std_{suffix}", f"resolution_{suffix}")
+    return (*keys, "cutoff_speed_m_per_s") if group == "wheel_speed" else keys
+
+
+def _per_channel(t: _Table, name: str, k: int) -> tuple[float, ...]:
+    """One number for all ``k`` channels, or one per channel; each >= 0."""
+    value = t.raw(name)
+    if isinstance(value, (list, tuple)):
+        arr = numeric_array(value, (k,), t.key(name), ParameterError,
+                            what=f"a number or an array of {k} numbers (one per channel)")
+    else:
+        arr = np.full(k, number(value, t.key(name), ParameterError))
+    for i, v in enumerate(arr):
+        if v < 0.0:
+            label = t.key(name) if not isinstance(value, (list, tuple)) else f"{t.key(name)}[{i}]"
+            raise ParameterError(f"'{label}' must be >= 0, got {float(v)!r}")
+    return tuple(float(v) for v in arr)
+
+
+def _sensor_noise(t: _Table, group: str, tire_radius_m: float) -> SensorNoise:
+    suffix = _SENSOR_SUFFIX[group]
+    k = len(SENSOR_CHANNELS[group])
+    cutoff = 0.0
+    if group == "wheel_speed":
+        cutoff = t.scalar("cutoff_speed_m_per_s", nonnegative=True) / tire_radius_m
+    spec = SensorNoise(
+        group=group,
+        sample_period_s=t.scalar("sample_period_s", positive=True),
+        noise_std=_per_channel(t, f"noise_std_{suffix}", k),
+        bias_std=_per_channel(t, f"bias_std_{suffix}", k),
+        resolution=t.scalar(f"resolution_{suffix}", nonnegative=True),
+        cutoff=cutoff,
+    )
+    t.finish()
+    return spec
+
+
+def _gnss_grade(t: _Table, tire_radius_m: float) -> GnssGrade:
+    grade = GnssGrade(
+        position=_sensor_noise(t.table("position", _noise_keys("gnss_position")), "gnss_position",
+                               tire_radius_m),
+        velocity=_sensor_noise(t.table("velocity", _noise_keys("gnss_velocity")), "gnss_velocity",
+                               tire_radius_m),
+    )
+    t.finish()
+    return grade
+
+
+def _drive_torque(t: _Table) -> DriveTorqueEstimate:
+    spec = DriveTorqueEstimate(
+        sample_period_s=t.scalar("sample_period_s", positive=True),
+        gain_std=t.scalar("gain_std", nonnegative=True),
+        offset_std_N_m=t.scalar("offset_std_N_m", nonnegative=True),
+        resolution_N_m=t.scalar("resolution_N_m", nonnegative=True),
+    )
+    if spec.gain_std >= 0.5:
+        raise ParameterError(
+            f"'{t.key('gain_std')}' = {spec.gain_std} must be < 0.5: a gain error of 50 % or "
+            f"more is no torque estimate (and would flip the torque's sign within 2 sigma)"
+        )
+    t.finish()
+    return spec
+
+
+def _sensors(t: _Table, tire: TireData) -> SensorData:
+    radius = tire.unloaded_radius_m
+    points = {name: t.vector3(name) for name in _SENSOR_POINTS}
+    groups = {
+        group: _sensor_noise(t.table(group, _noise_keys(group)), group, radius)
+        for group in _SENSOR_GROUP_TABLES
+    }
+    gnss_t = t.table("gnss", GNSS_GRADES)
+    grades = {
+        f"gnss_{g}": _gnss_grade(gnss_t.table(g, _GNSS_GRADE_KEYS), radius) for g in GNSS_GRADES
+    }
+    gnss_t.finish()
+    data = SensorData(
+        **points, **groups, **grades,
+        drive_torque=_drive_torque(t.table("drive_torque", _DRIVE_TORQUE_KEYS)),
+    )
     t.finish()
     return data
 
@@ -695,6 +872,7 @@ def parameters_from_dict(data: dict[str, Any], source: str = "") -> VehicleParam
         travel_m=rack_t.scalar("travel_m", positive=True),
     )
     rack_t.finish()
+    tire = _tire(root.table("tire", _TIRE_KEYS))
     params = VehicleParameters(
         name=veh.text("name"),
         wheelbase_m=veh.scalar("wheelbase_m", positive=True),
@@ -711,8 +889,8 @@ def parameters_from_dict(data: dict[str, Any], source: str = "") -> VehicleParam
         rack=rack,
         front=_front(root.table("front", _FRONT_KEYS)),
         rear=_rear(root.table("rear", _REAR_KEYS)),
-        tire=_tire(root.table("tire", _TIRE_KEYS)),
-        sensors=_sensors(root.table("sensors", _SENSORS_KEYS)),
+        tire=tire,
+        sensors=_sensors(root.table("sensors", _SENSORS_KEYS), tire),
         source=source,
     )
     veh.finish()
