@@ -174,7 +174,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     for dt in args.dts:
         if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
             raise ValueError(f"--dts: time step dt = {dt!r} s must be in (0, 0.01]")
-    car = build_car(params, maneuver)
+    car = build_car(params)
     by_dt, runs = [], {}
     for dt in sorted(args.dts, reverse=True):
         proto = Prototype(params, maneuver, dt).simulate(args.t_end)

@@ -49,7 +49,8 @@ from observer.filters.ekf import EKFObserver
 from observer.integrator import NewtonError, TrapezoidalIntegrator
 from observer.natural.matrix_r import PositionProblemError
 from observer.natural.mechanisms import four_bar
-from observer.car.simulate import model_static_state
+from observer.car.inputs import maneuver_inputs
+from observer.car.simulate import car_inputs_setter, model_static_state
 from observer.filters.unscented import UnscentedObserver
 from studies.cli import nonnegative_int, positive_float, run_main
 from studies.outputs import check_output_folder, study_output
@@ -191,12 +192,15 @@ def four_bar_part(t_end: float, dt: float, alpha: float, rng: np.random.Generato
 
 # ------------------------------------------------------------------------------ car
 def _car_observer(name: str, params, maneuver, cov: ObserverCovariances, t0: float, alpha: float):
-    car = build_car(params, maneuver)
+    car = build_car(params)
+    car.inputs.set(maneuver_inputs(maneuver, 0.0))
     z0 = model_static_state(car)
+    car.inputs.set(maneuver_inputs(maneuver, t0))
     args = (car.kinematics, z0, np.zeros(len(z0)), cov.dt, cov.theta, cov.xi, cov.p0)
+    set_inputs = car_inputs_setter(car, maneuver)     # the maneuver's exact inputs
     if name == "ekf":
-        return EKFObserver(*args, t0=t0)
-    return UnscentedObserver(*args, t0=t0, alpha=alpha)
+        return EKFObserver(*args, t0=t0, set_inputs=set_inputs)
+    return UnscentedObserver(*args, t0=t0, alpha=alpha, set_inputs=set_inputs)
 
 
 def car_part(args: argparse.Namespace) -> tuple[dict, dict]:

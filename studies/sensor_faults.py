@@ -285,7 +285,7 @@ def _observer_for(inp: CaseInput):
     maneuver = load_maneuver(inp.maneuver_file)
     if inp.fault.kind != "wrong_start":
         return car_observer(params, maneuver, inp.dt, inp.t0, ObserverCovariances(dt=inp.dt))
-    car = build_car(params, maneuver)
+    car = build_car(params)
     z0, w0 = perturbed_start(car, model_static_state(car), **WRONG_START)
     cov = ObserverCovariances(dt=inp.dt, **WRONG_START_P0)
     return car_observer(params, maneuver, inp.dt, inp.t0, cov, z0=z0, w0=w0)

@@ -23,7 +23,7 @@ def _maneuver(t_end: float):
 
 
 def test_counts_of_variables_and_constraints():
-    car = build_car(PARAMS, _maneuver(1.0))
+    car = build_car(PARAMS)
     assert car.kinematics.n_independent == 14
     assert car.system.n - car.system.constraint_count == 14
     assert car.kinematics.redundant == 0
@@ -34,7 +34,7 @@ def test_static_equilibrium_equals_the_prototypes():
     proto = Prototype(PARAMS, m)
     proto.solve_static()
     z_proto = Prototype(PARAMS, m).simulate(1e-3).channels[0]
-    car = build_car(PARAMS, m)
+    car = build_car(PARAMS)
     z_model = model_static_state(car, z_guess=z_proto)
     free = [2, 4, 5, 6, 7, 8, 9]   # p1_z, v1_z, v2_z, suspension distances
     np.testing.assert_allclose(z_model[free], z_proto[free], atol=1e-8)

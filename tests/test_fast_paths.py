@@ -10,6 +10,7 @@ import pytest
 
 from observer.car.model import build_car
 from observer.natural.dense_solvers import CholeskyFactor, LUFactor
+from observer.car.inputs import maneuver_inputs
 from observer.car.tire_force import TireBatch, WheelTire
 from observer.natural.force_batches import batch_force_elements
 from observer.integrator import TrapezoidalIntegrator
@@ -21,7 +22,7 @@ from vehicle.parameters import load_parameters
 
 @pytest.fixture(scope="module")
 def car():
-    return build_car(load_parameters(variant="model"), load_maneuver())
+    return build_car(load_parameters(variant="model"))
 
 
 @pytest.fixture(scope="module")
@@ -30,6 +31,7 @@ def moving_state(car):
     rng = np.random.default_rng(7)
     z = model_static_state(car) + rng.normal(scale=[0.1] * 3 + [0.01] * 3 + [0.005] * 4 + [0.3] * 4)
     zd = rng.normal(scale=[20.0, 2.0, 0.2] + [0.2] * 3 + [0.1] * 4 + [60.0] * 4)
+    car.inputs.set(maneuver_inputs(load_maneuver(), 11.0))
     return car.kinematics.kinematics(car.system.coordinates.initial_vector(), z, zd, 11.0)
 
 

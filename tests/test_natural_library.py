@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 
 from observer.natural.bodies import NaturalBody
+from observer.car.inputs import maneuver_inputs
 from observer.car.model import build_car
 from observer.natural.constraints import QuadraticConstraints
 from observer.natural.coordinates import block, constant
 from observer.integrator import TrapezoidalIntegrator
+from observer.trapezoidal import Correction, StepEquations, StepStart
 from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
 from observer.natural.mechanisms import four_bar, pendulum
 from observer.natural.multibody import MultibodySystem
@@ -159,7 +161,10 @@ def relative(a, b):
 # ----------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
 def car():
-    return build_car(load_parameters(), load_maneuver())
+    """The car with the default maneuver's inputs at ``T_RACK`` (and zero at t = 0)."""
+    car = build_car(load_parameters())
+    car.inputs.set(maneuver_inputs(load_maneuver(), T_RACK))
+    return car
 
 
 @pytest.fixture(scope="module")
@@ -364,6 +369,8 @@ def test_constraint_jacobian_matches_central_differences(which, car, car_state):
 def test_acceleration_term_is_second_time_derivative(car, car_state):
     """``d2/dtau2 Phi(q + tau qd, t + tau) = qd^T Phi_qq qd + Phi_tt`` (no Phi_qt here)."""
     system, q, t = car.system, car_state.q, T_RACK
+    maneuver = load_maneuver()
+    car.inputs.follow(lambda time: maneuver_inputs(maneuver, time))     # Phi(t) at any t near T_RACK
     rng = np.random.default_rng(11)
     qd = rng.normal(size=q.size)
     nq = system.quadratic.size
@@ -384,6 +391,7 @@ def test_acceleration_term_is_second_time_derivative(car, car_state):
     second = car_state_rack_second_derivative()
     assert second != 0.0
     assert system.acceleration_term(q, np.zeros_like(q), t)[driver] == pytest.approx(-second, rel=1e-14)
+    car.inputs.follow(None)
 
 
 def car_state_rack_second_derivative():
@@ -486,11 +494,14 @@ def test_body_force_and_torque_by_virtual_power():
 def test_tangent_matches_finite_difference_of_residual(dt):
     mech = four_bar(spring=True)
     integ = simulate(mech, np.pi / 2 + 0.3, 2.0, dt, 3)
-    z, t = integ.z, integ.t
-    assert np.max(np.abs(integ._residual(z, t))) < 1e-10
+    start = StepStart(integ.t, integ.state, integ.z, integ.zd, integ.zd, integ.zdd)
+    integ.step()
+    eqs = StepEquations(mech.kinematics, start, integ.t, dt, Correction.none(1))
+    z = integ.z
+    assert np.max(np.abs(eqs.residual(z))) < 1e-10
     h = 1e-6
-    numeric = (integ._residual(z + h, t) - integ._residual(z - h, t)) / (2.0 * h)
-    state, _, _ = integ._kinematics_at(z, t)
+    numeric = (eqs.residual(z + h) - eqs.residual(z - h)) / (2.0 * h)
+    state, _, _ = eqs.trial(z)
     tangent = integ._tangent_matrix(state)
     # measured: 2.4e-6 (dt = 1 ms), 2.3e-4 (dt = 10 ms); the paper's tangent omits M dR/dt
     assert relative(tangent, numeric) < 0.02

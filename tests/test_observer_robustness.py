@@ -120,10 +120,10 @@ def test_a_step_that_fails_with_the_measurement_is_retried_predict_only(truth, m
         obs.update(t, z)
     real = EKFObserver._step_impl
 
-    def fail_with_measurement(self, t, y, gain, used, prior):
-        if used.size:
+    def fail_with_measurement(self, t, correction, prior):
+        if correction.channels:
             raise NewtonError("observer Newton-Raphson did not converge (test)")
-        return real(self, t, y, gain, used, prior)
+        return real(self, t, correction, prior)
 
     monkeypatch.setattr(EKFObserver, "_step_impl", fail_with_measurement)
     t, z = truth[5]
@@ -219,7 +219,7 @@ def test_a_predict_only_step_that_fails_is_made_in_substeps(truth, monkeypatch):
         obs.update(t, z)
         ref.update(t, z)
 
-    def always_fails(self, t, y, gain, used, prior):
+    def always_fails(self, t, correction, prior):
         raise NewtonError("observer Newton-Raphson did not converge (test)")
 
     monkeypatch.setattr(EKFObserver, "_step_impl", always_fails)

@@ -17,6 +17,11 @@ five-link rear: five links; distance coordinates; wheel angles.
 
 Independent coordinates z, in the order of :data:`vehicle.measurements.CHANNEL_NAMES`:
 ``p1_x, p1_y, p1_z, v1_y, v1_z, v2_z, d_fl ... d_rr, theta_fl ... theta_rr``.
+
+Inputs (rack travel and rates, rear-wheel torque) are not part of the car: the rack driver
+and the axle torques read them from :attr:`CarModel.inputs`
+(:class:`~observer.car.inputs.InputSignals`), which whoever steps the model sets for each
+instant (:mod:`observer.car.inputs`).
 """
 
 from __future__ import annotations
@@ -27,13 +32,13 @@ import numpy as np
 
 from observer.natural.bodies import NaturalBody
 from observer.natural.coordinates import Linear3, block
+from observer.car.inputs import InputSample, InputSignals
 from observer.car.tire_force import WheelTire
 from observer.natural.forces import AxleTorque, CoordinateDifferenceSpring, PointSpringDamper
 from observer.natural.matrix_r import MatrixR
 from observer.natural.multibody import MultibodySystem
 from vehicle.corner_kinematics import spring_points
 from vehicle.frames import frame_with_y_axis
-from vehicle.maneuver import Maneuver
 from vehicle.measurements import CORNERS
 from vehicle.parameters import RigidBodyData, VehicleParameters, mirror, mirror_axis
 
@@ -63,10 +68,20 @@ class CarModel:
     rack: NaturalBody
     corners: tuple[CarCorner, ...]
     design_offset: np.ndarray   # ground position of the design-frame origin at t = 0
+    inputs: InputSignals        # what the rack driver and the axle torques read, set per instant
 
     @property
     def independent_names(self) -> list[str]:
         return [self.system.coordinates.names[i] for i in self.kinematics.iz]
+
+    @property
+    def static_free(self) -> tuple[int, ...]:
+        """z indices a static equilibrium solves for: height, pitch and roll of the chassis
+        (``p1_z``, ``v1_z``, ``v2_z``) and the four suspension distances; the road-plane
+        position, yaw and wheel angles are neutral at rest."""
+        names = self.independent_names
+        free = {"chassis.r0.z", "chassis.v1.z", "chassis.v2.z", *(f"d_{c.name}" for c in self.corners)}
+        return tuple(i for i, name in enumerate(names) if name in free)
 
 
 def _basis(system: MultibodySystem, name: str, origin, frame: np.ndarray, share: dict | None = None) -> tuple:
@@ -94,8 +109,9 @@ def _mirrored(data: RigidBodyData) -> RigidBodyData:
     return RigidBodyData(data.mass_kg, mirror(data.com_m), tuple(map(tuple, m @ np.asarray(data.inertia_kg_m2) @ m)))
 
 
-def build_car(params: VehicleParameters, maneuver: Maneuver) -> CarModel:
-    """Assemble the car; coordinates start at the design configuration."""
+def build_car(params: VehicleParameters) -> CarModel:
+    """Assemble the car; coordinates start at the design configuration, inputs at zero at t = 0."""
+    inputs = InputSignals(InputSample(0.0, 0.0, 0.0, 0.0, 0.0))
     offset = np.array([0.0, 0.0, params.ride_height_m])
     system = MultibodySystem(gravity=(0.0, 0.0, -params.gravity_m_per_s2))
     coords = system.coordinates
@@ -150,8 +166,7 @@ def build_car(params: VehicleParameters, maneuver: Maneuver) -> CarModel:
     rack_offset = block(r_origin) - on_chassis(rack_centre)
     quad.dot("rack on chassis y axis (v1)", rack_offset, block(c_axes[0]), 0.0)
     quad.dot("rack on chassis y axis (v3)", rack_offset, block(c_axes[2]), 0.0)
-    quad.driver("rack driver s(t)", rack_offset, block(c_axes[1]),
-                lambda t: (maneuver.rack(t), maneuver.rack_rate(t), maneuver.rack_m.second_derivative(t)))
+    quad.driver("rack driver s(t)", rack_offset, block(c_axes[1]), inputs.rack)
 
     corners = []
     for name, data, left, centre, frame, knuckle, wheel in corner_specs:
@@ -201,7 +216,7 @@ def build_car(params: VehicleParameters, maneuver: Maneuver) -> CarModel:
         tire = WheelTire(wheel, wheel.axes[1], params.tire)
         system.forces += [spring, tire]
         if name.startswith("r"):
-            system.forces.append(AxleTorque(wheel, chassis, wheel.axes[1], maneuver.torque))
+            system.forces.append(AxleTorque(wheel, chassis, wheel.axes[1], inputs.torque))
         corners.append(CarCorner(name, knuckle, wheel, wheel.axes[1], distance_index[name], angle_index[name],
                                  spring, tire))
 
@@ -216,7 +231,7 @@ def build_car(params: VehicleParameters, maneuver: Maneuver) -> CarModel:
         index("chassis.v1.y"), index("chassis.v1.z"), index("chassis.v2.z"),
         *(distance_index[c] for c in CORNERS), *(angle_index[c] for c in CORNERS),
     )
-    return CarModel(params, system, MatrixR(system, independent), chassis, rack, tuple(corners), offset)
+    return CarModel(params, system, MatrixR(system, independent), chassis, rack, tuple(corners), offset, inputs)
 
 
 def _spring_points(data, left: bool) -> tuple[np.ndarray, np.ndarray]:

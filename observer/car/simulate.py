@@ -1,4 +1,10 @@
-"""Run the in-house car model (the paper's "model") and record it as a VehicleRun."""
+"""Run the in-house car model (the paper's "model") and its observer, and record them as VehicleRuns.
+
+The maneuver is given at call time: each step sets the car's inputs for its new instant
+(:mod:`observer.car.inputs`) before the model or the observer steps. Every run records the
+true values of every sensor of :func:`observer.car.sensors.car_sensors` in
+``VehicleRun.sensors``.
+"""
 
 from __future__ import annotations
 
@@ -7,25 +13,23 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from observer.car.inputs import InputError, InputSample, maneuver_inputs
 from observer.car.model import CarModel, build_car
+from observer.car.sensors import car_sensors
 from observer.integrator import DEFAULT_ACCELERATION_TOL, NewtonError, TrapezoidalIntegrator
 from observer.natural.matrix_r import KinematicState, PositionProblemError
+from observer.sensors.measurement import MeasurementPoint, sensor_output
 from observer.natural.statics import static_equilibrium
 from vehicle.maneuver import Maneuver
-from vehicle.measurements import CHANNEL_NAMES, cardan_angles
+from vehicle.measurements import cardan_angles
 from vehicle.parameters import VehicleParameters
 from vehicle.run import SimulationError, VehicleRun
-
-#: z indices solved by the static equilibrium: p1_z, v1_z, v2_z and the four distances;
-#: road-plane position, yaw and wheel angles are neutral at rest.
-STATIC_FREE = (2, 4, 5, 6, 7, 8, 9)
-
 
 def model_static_state(car: CarModel, z_guess: np.ndarray | None = None) -> np.ndarray:
     """Independent coordinates of the car at rest on flat ground."""
     q0 = car.system.coordinates.initial_vector()
     z = q0[car.kinematics.iz] if z_guess is None else np.asarray(z_guess, dtype=float)
-    state, _ = static_equilibrium(car.kinematics, z, STATIC_FREE)
+    state, _ = static_equilibrium(car.kinematics, z, car.static_free)
     return state.q[car.kinematics.iz]
 
 
@@ -36,7 +40,7 @@ class _Recorder:
         self.car = car
         n = steps + 1
         self.time = np.empty(n)
-        self.channels = np.empty((n, 14))
+        self.channels = np.empty((n, car.kinematics.n_independent))
         self.com = np.empty((n, 3))
         self.rot = np.empty((n, 3, 3))
         self.com_vel = np.empty((n, 3))
@@ -45,6 +49,8 @@ class _Recorder:
         self.tire = np.empty((n, 4, 3))
         self.wheel_omega = np.empty((n, 4, 3))
         self.rack = np.empty(n)
+        self.sensors = car_sensors(car)
+        self.sensor_values = {name: np.empty((n, s.info.size)) for name, s in self.sensors.items()}
         self.k = 0
 
     def run(self, maneuver: Maneuver, dt: float, cpu: float, wall: float, newton: int, jacobians: int) -> VehicleRun:
@@ -57,7 +63,7 @@ class _Recorder:
             rack_input=np.asarray(maneuver.rack_m.value(t)),
             torque_input=np.asarray(maneuver.rear_torque_N_m.value(t)),
             dt=dt, steps=len(t) - 1, cpu_time_s=cpu, wall_time_s=wall,
-            newton_iterations=newton, jacobian_evaluations=jacobians,
+            newton_iterations=newton, jacobian_evaluations=jacobians, sensors=self.sensor_values,
         )
         run.check_finite()
         return run
@@ -85,6 +91,9 @@ class _Recorder:
         r = car.rack.origin
         rack_rel = q[r:r + 3] - (q[o:o + 3] + a @ (np.asarray(car.params.rack.centre_m) - np.asarray(car.params.p1_m)))
         self.rack[k] = rack_rel @ a[:, 1]
+        point = MeasurementPoint(car.kinematics, state, zdd)
+        for name, sensor in self.sensors.items():
+            self.sensor_values[name][k] = sensor_output(sensor, point)
         self.k += 1
 
 
@@ -109,21 +118,23 @@ def simulate_model(
     if not (np.isfinite(t_end) and t_end >= dt):
         raise ValueError(f"t_end = {t_end!r} s must be at least one step ({dt} s)")
     maneuver.check_rack_travel(params.rack.travel_m)
-    car = build_car(params, maneuver)
+    car = build_car(params)
     z_start = model_static_state(car) if z0 is None else np.asarray(z0, dtype=float)
     steps = int(round(t_end / dt))
+    car.inputs.set(maneuver_inputs(maneuver, 0.0))
     # the model's matrices are small (95 x 95): multithreaded BLAS only adds overhead
     # (measured: 3x the CPU time with two OpenBLAS threads on two cores)
     with threadpool_limits(limits=1, user_api="blas"):
         cpu0, wall0 = time.process_time(), time.perf_counter()
-        integ = TrapezoidalIntegrator(car.kinematics, z_start, np.zeros(14), dt, acceleration_tol=acceleration_tol)
+        integ = TrapezoidalIntegrator(car.kinematics, z_start, np.zeros(car.kinematics.n_independent), dt, acceleration_tol=acceleration_tol)
         rec = _Recorder(car, steps)
         rec.record(integ.state, integ.z, integ.zdd)
         try:
-            for _ in range(steps):
+            for k in range(1, steps + 1):
+                car.inputs.set(maneuver_inputs(maneuver, k * dt))
                 integ.step()
                 rec.record(integ.state, integ.z, integ.zdd)
-        except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
+        except (NewtonError, PositionProblemError, np.linalg.LinAlgError, InputError) as exc:
             raise SimulationError(f"in-house model failed: {exc}") from exc
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     return rec.run(maneuver, dt, cpu, wall, integ.counters["newton_iterations"],
@@ -143,21 +154,46 @@ CAR_MAX_CORRECTION_RATE = 10.0
 CAR_MAX_CORRECTION_ACCELERATION = 500.0
 
 
-def car_observer(params: VehicleParameters, maneuver: Maneuver, dt: float, t0: float = 0.0, covariances=None,
-                 z0: np.ndarray | None = None, formulation: str = "n_i", w0: np.ndarray | None = None,
-                 **options):
-    """The car's EKF observer, ready for ``update(t, y)`` (the online entry point).
+def car_inputs_setter(car: CarModel, maneuver: Maneuver | None):
+    """``set_inputs(t, u)`` for the car's observers: ``u`` an :class:`InputSample` at t, or
+    None for the maneuver's exact inputs (``maneuver`` given) at t."""
+
+    def set_inputs(t: float, u: InputSample | None) -> None:
+        if u is None:
+            if maneuver is None:
+                raise InputError(f"no inputs given for t = {t:.6f} s and no maneuver to take them from")
+            u = maneuver_inputs(maneuver, t)
+        elif not isinstance(u, InputSample):
+            raise InputError(f"inputs at t = {t:.6f} s must be an InputSample, got {type(u).__name__}")
+        elif abs(u.t - t) > 1e-9 * max(1.0, abs(t)):
+            raise InputError(f"inputs stamped t = {u.t!r} s given for the update at t = {t!r} s")
+        car.inputs.set(u)
+
+    return set_inputs
+
+
+def car_observer(params: VehicleParameters, maneuver: Maneuver | None, dt: float, t0: float = 0.0,
+                 covariances=None, z0: np.ndarray | None = None, formulation: str = "n_i",
+                 w0: np.ndarray | None = None, sensors: tuple[str, ...] = ("paper",), gnss: str = "rtk",
+                 u0: InputSample | None = None, **options):
+    """The car's EKF observer, ready for ``update(t, y, u)`` (the online entry point).
 
     The model of ``params`` (the +100 kg car for the paper's study) at rest in its own
     static equilibrium, or at ``z0`` with velocities ``w0`` (default zero; see
-    :func:`observer.perturbed_start.perturbed_start` for a displaced start), at ``t0``,
+    :func:`observer.car.perturbed_start.perturbed_start` for a displaced start), at ``t0``,
     with ``covariances`` (default :class:`~observer.car.covariances.ObserverCovariances` for
-    ``dt``) and the channel names of :data:`vehicle.measurements.CHANNEL_NAMES`.
+    ``dt``: Theta, P0 and the paper channels' noise).
+
+    ``sensors``: the sensor groups that correct it (:func:`observer.car.sensors.car_sensors`,
+    GNSS noise of grade ``gnss``); a sample is ``{group: values}`` (an array for a single
+    group). ``u``: an :class:`~observer.car.inputs.InputSample` at t, or None for the exact
+    inputs of ``maneuver`` (which may then not be None); ``u0`` the inputs at ``t0``
+    (default: the maneuver's, or zero).
 
     ``formulation``: ``"n_i"`` (Eq. 19, :class:`~observer.filters.ekf.EKFObserver`) or ``"2n_i"``
-    (:class:`~observer.filters.ekf.TwoSizeObserver``); ``options`` go to it (``gate``,
-    ``acceleration_tol``, ...). Returns ``(car, observer)``; the caller feeds one sample per
-    ``dt`` (see :mod:`observer.filters.filter_interface`); each update runs with one BLAS thread.
+    (:class:`~observer.filters.ekf.TwoSizeObserver`); ``options`` go to it (``gate``,
+    ``acceleration_tol``, ...). Returns ``(car, observer)``; each update runs with one BLAS
+    thread.
     """
     from observer.car.covariances import ObserverCovariances
     from observer.filters.ekf import EKFObserver, TwoSizeObserver
@@ -166,7 +202,16 @@ def car_observer(params: VehicleParameters, maneuver: Maneuver, dt: float, t0: f
     if formulation not in observers:
         raise ValueError(f"formulation = {formulation!r}: use one of {OBSERVER_FORMULATIONS}")
     cov = covariances or ObserverCovariances(dt=dt)
-    car = build_car(params, maneuver)
+    car = build_car(params)
+    table = car_sensors(car, gnss, paper_std=np.asarray(cov.sensor_std) * np.sqrt(cov.xi_scale))
+    unknown = [g for g in sensors if g not in table]
+    if unknown or not sensors:
+        raise ValueError(f"sensors = {tuple(sensors)!r}: use groups of {tuple(table)}")
+    set_inputs = car_inputs_setter(car, maneuver)
+    if u0 is None:
+        u0 = maneuver_inputs(maneuver, t0) if maneuver is not None else InputSample(float(t0), 0.0, 0.0, 0.0, 0.0)
+    # the static equilibrium is solved at t = 0
+    car.inputs.set(maneuver_inputs(maneuver, 0.0) if maneuver is not None else InputSample(0.0, 0.0, 0.0, 0.0, 0.0))
     z_start = model_static_state(car) if z0 is None else np.asarray(z0, dtype=float)
     w_start = np.zeros(len(z_start)) if w0 is None else np.asarray(w0, dtype=float)
     if z_start.shape != (car.kinematics.n_independent,) or w_start.shape != z_start.shape:
@@ -174,8 +219,9 @@ def car_observer(params: VehicleParameters, maneuver: Maneuver, dt: float, t0: f
                          f"got shapes {z_start.shape} and {w_start.shape}")
     options = {"max_correction_rate": CAR_MAX_CORRECTION_RATE,
                "max_correction_acceleration": CAR_MAX_CORRECTION_ACCELERATION, **options}
-    obs = observers[formulation](car.kinematics, z_start, w_start, dt, cov.theta, cov.xi, cov.p0,
-                                 t0=t0, names=CHANNEL_NAMES, **options)
+    car.inputs.set(u0)
+    obs = observers[formulation](car.kinematics, z_start, w_start, dt, cov.theta, None, cov.p0, t0=t0,
+                                 sensors=[table[g] for g in sensors], set_inputs=set_inputs, **options)
     return car, obs
 
 
@@ -208,7 +254,7 @@ def simulate_observer(
             for k in range(1, steps + 1):
                 obs.update(float(measurements.time[k]), measurements.channels[k])
                 rec.record(obs.state, obs.z, obs.dw)
-        except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
+        except (NewtonError, PositionProblemError, np.linalg.LinAlgError, InputError) as exc:
             raise SimulationError(f"observer failed: {exc}") from exc
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     run = rec.run(maneuver, measurements.dt, cpu, wall, obs.counters["newton_iterations"],

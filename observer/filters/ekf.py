@@ -1,26 +1,25 @@
 """The continuous extended Kalman filter observer on a matrix-R model (paper Sections 3-6).
 
-State ``x = (z, w)``, sensors ``y_hat`` of the independent positions: ``h(x) = z`` and
-``C = [I 0]`` (Eq. 11). With ``Delta = h(x) - y_hat`` the observer equations, Eq. (13),
+State ``x = (z, w)`` (:class:`~observer.filters.state_layout.StateLayout`), sensors
+``y = h(x) + noise`` of any kind (:mod:`observer.sensors`): with ``Delta = h(x) - y`` the
+observer equations, Eq. (13),
 
     dz/dt = w - K1 Delta,        Mbar dw/dt = Qbar - Mbar K2 Delta
 
 (Eq. (18) of the paper prints ``- Mbar Delta K2`` in the residual; Eqs. (13) and (19) fix
 the sign used here), are combined with the trapezoidal rule, Eqs. (14)-(17), into the
-position-level system of size n_i, Eq. (19)::
+position-level system of size n_i, Eq. (19), with the tangent of Eq. (20) in general form
+(``C1 = dh/dz``, ``C2 = dh/dw``): :mod:`observer.trapezoidal` gives the equations and
+solves them. The paper's sensors are ``h = z``, ``C = [I 0]`` (Eq. 11); a velocity sensor
+(a gyro, a wheel speed) has ``C2 != 0``; an acceleration sensor is seen through the
+model's own accelerations, ``C = dh/dx`` with ``dzdd/dx`` the lower blocks of A
+(:mod:`observer.sensors.measurement`).
 
-    w_{n+1}   = 2/dt z - zhat_n + K1 Delta                  zhat_n = 2/dt z_n + zd_n
-    dw_{n+1}  = 2/dt w_{n+1} - what_n                      what_n = 2/dt w_n + dw_n
-    g(z)      = dt^2/4 [Mbar dw - Qbar + Mbar K2 Delta]_{n+1} = 0
-
-with the tangent of Eq. (20) for C1 = I, C2 = 0::
-
-    dg/dz = Mbar + dt/2 Mbar (K1 + dt/2 K2) + dt^2/4 R^T [K R + C R (2/dt + K1)]
-
-With some channels missing or rejected, ``C`` keeps the rows of the channels used
-(``C1 = I[A]``), ``Delta = z[A] - y[A]`` and ``K`` has one column per used channel.
-
-The gain ``K = P C^T Xi^{-1}`` comes from the Riccati equation (:mod:`observer.filters.riccati`)
+A sample is the set of ``{sensor: values}`` present at this instant: sensors absent from
+it and NaN channels are simply not used (multirate sensors, dropouts); ``C`` keeps the rows
+of the channels used and ``K`` has one column per used channel. The gain
+``K = P C^T Xi^{-1}``, with ``Xi = R_d dt`` the intensity of a sensor whose per-sample
+covariance is ``R_d``, comes from the Riccati equation (:mod:`observer.filters.riccati`)
 with the state matrix A, Eq. (9), by forward differences of f through the kinematics
 (default), or as the paper's approximation Eq. (10) (``jacobian="eq10"``), refreshed every
 ``refresh_every`` steps; the tangent of Eq. (20) is built from the same blocks.
@@ -29,55 +28,64 @@ with the state matrix A, Eq. (9), by forward differences of f through the kinema
 rule on both sets of Eq. (13), a Newton-Raphson of size 2 n_i. It gives the same
 estimates; it exists to show that, and what the reduction to n_i saves.
 
+Inputs: ``update(t, y, u)`` hands ``u`` to the model's ``set_inputs(t, u)`` before the
+step (the car's rack and torque, :mod:`observer.car.inputs`); the filter does not look
+into it.
+
 Robustness (see :mod:`observer.filters.filter_interface` for what every update guarantees)
-----------------------------------------------------------------------------------
-* Innovation: against the model's prediction ``x- = (z-, .)`` of this instant (the
-  Taylor step of :func:`~observer.integrator.predict_positions`) with the covariance
-  ``S = C P- C^T + Xi / dt``, ``P- = F P F^T + Q_d`` the Lyapunov flow over the step
-  (``Xi / dt`` is the per-sample variance of a sensor whose intensity is ``Xi``).
-  Channels beyond the gate are left out of this step.
+------------------------------------------------------------------------------------------
+* Innovation: against the model's prediction ``x- = (z-, w-)`` of this instant (the
+  Taylor step of :func:`~observer.trapezoidal.predict_positions`, ``w-`` its trapezoidal
+  velocity) with the covariance ``S = C P- C^T + R_d``, ``P- = F P F^T + Q_d`` the
+  Lyapunov flow over the step. Channels beyond the gate are left out of this step.
 * Correction limit. The trapezoidal rule on ``dz/dt = w - K1 Delta`` multiplies an error
-  in z by ``(1 - K1 dt/2) / (1 + K1 dt/2)`` per step: for ``K1 dt >> 2`` (P large, the
-  sensors precise: a start far from the truth) that is close to -1, the error rings
-  from side to side for hundreds of steps while the exact Riccati flow has already
-  collapsed P, and the gate then rejects correct samples. So the measurement covariance
-  of a step is inflated by ``1 / s``, with the largest ``s <= 1`` for which the largest
-  eigenvalue of ``K1 C1`` times dt is at most ``max_gain_step`` (1: no overshoot),
-  ``|K1 Delta| <= max_correction_rate`` and ``|K2 Delta| <= max_correction_acceleration``
-  at the prediction. The state and P then
+  in z by ``(1 - x/2) / (1 + x/2)`` per step, ``x`` an eigenvalue of ``K C`` times dt: for
+  ``x >> 2`` (P large, the sensors precise: a start far from the truth) that is close to
+  -1, the error rings from side to side for hundreds of steps while the exact Riccati flow
+  has already collapsed P, and the gate then rejects correct samples. So the measurement
+  covariance of a step is inflated by ``1 / s``, with the largest ``s <= 1`` for which the
+  largest eigenvalue of ``C K`` (those of ``K C`` but zeros) times dt is at most
+  ``max_gain_step`` (1: no overshoot), ``|K1 Delta| <= max_correction_rate`` and
+  ``|K2 Delta| <= max_correction_acceleration`` at the prediction. The state and P then
   take the same, smaller, part of the measurement, so P stays consistent with the error
   that is left.
 * Atomic update: the step is computed on copies; a step whose Newton-Raphson fails with
   the measurement is retried as a predict-only step (K = 0, P by the Lyapunov flow) and
   says so; if that fails too, the model is stepped alone in 2, 4 or 8 substeps; only a
-  model that cannot step even so raises :class:`~observer.integrator.NewtonError`, and
+  model that cannot step even so raises :class:`~observer.trapezoidal.NewtonError`, and
   then nothing has changed.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.linalg as la
 
-from observer.natural.dense_solvers import LUFactor
 from observer.filters.filter_interface import (
-    Estimate, InnovationGate, MeasurementError, channel_names, check_measurement, innovation, one_blas_thread,
+    Estimate, InnovationGate, MeasurementError, check_time, innovation, one_blas_thread,
 )
-from observer.integrator import (
-    DEFAULT_ACCELERATION_TOL, ROUNDOFF, NewtonError, TrapezoidalIntegrator, newton, position_tolerance,
-    predict_positions,
-)
-from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
 from observer.filters.riccati import (
-    CovarianceError, LyapunovTransition, check_covariance, check_positive_semidefinite, kalman_gain, riccati_step,
+    LyapunovTransition, check_covariance, check_positive_semidefinite, kalman_gain, riccati_step,
 )
-
+from observer.filters.state_layout import StateLayout
+from observer.integrator import TrapezoidalIntegrator
+from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
+from observer.sensors.measurement import (
+    MeasurementPoint, Sensor, StackedMeasurement, check_sample, coordinate_sensor, sensor_table, stack_measurement,
+)
+from observer.trapezoidal import (
+    DEFAULT_ACCELERATION_TOL, Correction, NewtonError, Prediction, StepResult, StepStart, trapezoidal_step,
+    two_size_step,
+)
 
 __all__ = ["EKFObserver", "Estimate", "Linearization", "MeasurementError", "TwoSizeObserver"]
+
+#: what a failed model step raises: Newton, the position problem, a singular mass matrix
+STEP_FAILURES = (NewtonError, PositionProblemError, np.linalg.LinAlgError)
 
 
 class Linearization(NamedTuple):
@@ -90,37 +98,22 @@ class Linearization(NamedTuple):
     transition: LyapunovTransition   # exp(A dt) and Q_d over one step
 
 
-class _Prediction(NamedTuple):
-    """What one step starts from: the model's prediction of this instant and P-."""
+class _Prior(NamedTuple):
+    """What one step starts from: the state at t_n, the model's prediction of t_{n+1} and P-."""
 
-    z: np.ndarray            # Taylor prediction of z (Newton's start)
-    w: np.ndarray            # Taylor prediction of w
-    q_guess: np.ndarray      # seed of the position problems
-    zhat: np.ndarray         # Eq. (15): 2/dt z_n + zd_n
-    what: np.ndarray         # Eq. (15): 2/dt w_n + dw_n
+    start: StepStart
+    prediction: Prediction
+    state: KinematicState | None   # kinematics at the prediction (z-, w-); None: no solution
     p_minus: np.ndarray      # F P F^T + Q_d
 
 
-class _Step(NamedTuple):
-    """The outcome of one step, committed only when the whole update has succeeded."""
-
-    z: np.ndarray
-    w: np.ndarray
-    dw: np.ndarray
-    zd: np.ndarray
-    state: KinematicState
-    iterations: int
-    blocks: Linearization     # refreshed when Newton-Raphson stalled
-
-
-def _largest_eigenvalue(c1k1: np.ndarray) -> float:
-    """Spectral radius of ``C1 K1`` (the nonzero eigenvalues of ``K1 C1``), real and
-    non-negative as those of ``P_A Xi_A^{-1}``; the row-sum bound first, which is enough
-    in the usual case."""
-    bound = float(np.max(np.sum(np.abs(c1k1), axis=1))) if c1k1.size else 0.0
+def _largest_eigenvalue(ck: np.ndarray) -> float:
+    """Spectral radius of ``C K`` (the nonzero eigenvalues of ``K C``), real and non-negative
+    as those of ``C P C^T Xi^{-1}``; the row-sum bound first, which is enough in the usual case."""
+    bound = float(np.max(np.sum(np.abs(ck), axis=1))) if ck.size else 0.0
     if bound == 0.0:
         return 0.0
-    return min(bound, float(np.max(np.abs(np.linalg.eigvals(c1k1)))))
+    return min(bound, float(np.max(np.abs(np.linalg.eigvals(ck)))))
 
 
 @dataclass
@@ -134,17 +127,18 @@ class EKFObserver:
     z0, w0
         Initial estimate of the independent positions and velocities.
     dt
-        Fixed time step (the sensors' sampling period).
+        Fixed time step (the filter's; a sensor may sample less often).
     theta, xi, p0
-        Process, measurement and initial covariances (2n_i, n_i, 2n_i square). Theta and
-        P0 may be positive semi-definite (a zero variance: that part is known exactly,
-        the Riccati flow keeps it so); Xi must be positive definite (its inverse is the
-        gain's weight).
+        Process covariance (2n_i square), the paper's measurement intensity (n_i square)
+        and initial covariance (2n_i square). ``xi`` describes the paper's sensors,
+        ``h = z`` (the channels ``names``); give ``xi=None`` and ``sensors`` instead for
+        any others. Theta and P0 may be positive semi-definite (a zero variance: that part
+        is known exactly, the Riccati flow keeps it so); Xi must be positive definite.
     t0
         Time of the initial estimate; each :meth:`update` must be one ``dt`` later.
     acceleration_tol, max_iter
         Newton-Raphson tolerance on the leftover in the accelerations (see
-        :func:`observer.integrator.position_tolerance`) and iteration limit per try.
+        :func:`observer.trapezoidal.position_tolerance`) and iteration limit per try.
         The limit is a cap, not a cost: a step converges in 1-3 iterations, but after a
         jump in the sensors at standstill (a 1 mrad yaw outlier) the tires sit on the
         friction ellipse's kink, where the refreshed tangent makes Newton cycle and only
@@ -163,7 +157,7 @@ class EKFObserver:
     gate
         The per-channel chi-square gate on the innovations.
     max_gain_step
-        Limit on the largest eigenvalue of ``K1 C1`` times dt (module docstring). In the
+        Limit on the largest eigenvalue of ``C K`` times dt (module docstring). In the
         scalar picture an error is multiplied by ``(1 - x/2) / (1 + x/2)`` per step, 1/3 at
         ``x = 1``: it shrinks without overshoot, with a margin for the couplings the
         picture leaves out (at 2, the car's clean start overshot and the gate rejected the
@@ -174,7 +168,13 @@ class EKFObserver:
         squared) at the prediction (module docstring); no limit by default, since they
         are in the model's units (:func:`observer.car.simulate.car_observer` sets the car's).
     names
-        Channel names for the rejections (default ``z[i]``).
+        Channel names of the paper's sensors (with ``xi``; default ``z[i]``).
+    sensors
+        The measurement models (:mod:`observer.sensors`), instead of ``xi``.
+    set_inputs
+        ``set_inputs(t, u)``: gives the model its inputs at t (called by every update
+        with its ``u``, also None); None for a model without inputs. The inputs at
+        ``t0`` must be set before the observer is built.
     """
 
     kinematics: MatrixR
@@ -182,7 +182,7 @@ class EKFObserver:
     w0: np.ndarray
     dt: float
     theta: np.ndarray
-    xi: np.ndarray
+    xi: np.ndarray | None
     p0: np.ndarray
     t0: float = 0.0
     acceleration_tol: float = DEFAULT_ACCELERATION_TOL
@@ -195,6 +195,8 @@ class EKFObserver:
     max_correction_acceleration: float = np.inf
     max_gain_step: float = 1.0
     names: Sequence[str] | None = None
+    sensors: Sequence[Sensor] | Mapping[str, Sensor] | None = None
+    set_inputs: Callable[[float, Any], None] | None = None
     counters: dict[str, int] = field(default_factory=lambda: {
         "steps": 0, "newton_iterations": 0, "residual_evaluations": 0, "tangent_evaluations": 0,
         "predict_only_steps": 0, "rejected_channels": 0, "newton_failures": 0, "limited_corrections": 0,
@@ -202,6 +204,7 @@ class EKFObserver:
 
     def __post_init__(self) -> None:
         ni = self.kinematics.n_independent
+        self.layout = StateLayout(ni)
         if not (np.isfinite(self.dt) and self.dt > 0.0):
             raise ValueError(f"time step dt = {self.dt!r} must be positive")
         if self.jacobian not in ("finite-difference", "eq10"):
@@ -214,10 +217,10 @@ class EKFObserver:
             value = getattr(self, name)
             if not (value > 0.0):      # inf: no limit
                 raise ValueError(f"{name} = {value!r} must be positive (inf for no limit)")
-        self.theta = check_covariance("Theta", self.theta, 2 * ni, semidefinite=True)
-        self.xi = check_covariance("Xi", self.xi, ni)
-        self.p = check_covariance("P0", self.p0, 2 * ni, semidefinite=True)
-        self.names = channel_names(self.names, ni)
+        self.theta = check_covariance("Theta", self.theta, self.layout.size, semidefinite=True)
+        self.p = check_covariance("P0", self.p0, self.layout.size, semidefinite=True)
+        self.sensors = _observer_sensors(self.kinematics, self.xi, self.names, self.sensors, self.dt)
+        self._needs_accelerations = any(s.level >= 2 for s in self.sensors.values())
         q0 = self.kinematics.system.coordinates.initial_vector()
         self.t = self.t0
         self.state = self.kinematics.kinematics(q0, np.asarray(self.z0, float), np.asarray(self.w0, float), self.t0)
@@ -243,11 +246,11 @@ class EKFObserver:
             mbar, rkr, rcr = self.kinematics.projected_stiffness_damping(state, self.fd_step)
         else:
             mbar, rkr, rcr = self._jacobian_of_f(state)
-        ni = rkr.shape[0]
-        a = np.zeros((2 * ni, 2 * ni))
-        a[:ni, ni:] = np.eye(ni)
-        a[ni:, :ni] = -la.solve(mbar, rkr, assume_a="pos")
-        a[ni:, ni:] = -la.solve(mbar, rcr, assume_a="pos")
+        lay = self.layout
+        a = np.zeros((lay.size, lay.size))
+        a[lay.z, lay.w] = np.eye(lay.n_z)
+        a[lay.w, lay.z] = -la.solve(mbar, rkr, assume_a="pos")
+        a[lay.w, lay.w] = -la.solve(mbar, rcr, assume_a="pos")
         return Linearization(mbar, rkr, rcr, a, LyapunovTransition.of(a, self.theta, self.dt))
 
     def _jacobian_of_f(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -273,76 +276,139 @@ class EKFObserver:
         return mbar, -mbar @ dz, -mbar @ dwv
 
     # ------------------------------------------------------------------ online API
-    def update(self, t: float, y: np.ndarray | None) -> Estimate:
-        """Feed the measurement ``y`` taken at ``t`` (one step after the last); get the estimate.
+    def update(self, t: float, y: Mapping[str, np.ndarray] | np.ndarray | None, u: Any = None) -> Estimate:
+        """Feed the sample ``y`` taken at ``t`` (one step after the last); get the estimate.
 
-        ``y=None`` (a missing sample) makes a predict-only step: the model runs on with
-        K = 0 and P grows by the Lyapunov flow alone; a NaN channel is a missing channel.
-        See the module docstring for the gate, the correction limit and the retry.
+        ``y``: ``{sensor: values}`` for the sensors that sampled at ``t`` (an array where
+        the observer has one sensor); None or ``{}`` makes a predict-only step (the model
+        runs on with K = 0 and P grows by the Lyapunov flow alone); a NaN channel is a
+        missing channel. ``u``: the model's inputs at ``t`` (``set_inputs``). See the
+        module docstring for the gate, the correction limit and the retry.
 
         Raises
         ------
         MeasurementError
-            A sample of the wrong size or off the time grid (nothing changes).
+            An unknown sensor, a value of the wrong size, a time off the grid (nothing changes).
         NewtonError
             The model cannot step even without the measurement (nothing changes).
         """
-        y = check_measurement(t, y, self.t, self.dt, self.kinematics.n_independent)
+        check_time(t, self.t, self.dt)
+        sample = check_sample(y, self.sensors, t)
         with one_blas_thread():
-            return self._update(t, y)
+            if self.set_inputs is not None:
+                self.set_inputs(t, u)
+            elif u is not None:
+                raise MeasurementError(f"inputs u given at t = {t:.6f} s, but the observer's model takes none")
+            return self._update(t, sample)
 
-    def _update(self, t: float, y: np.ndarray | None) -> Estimate:
-        ni = self.kinematics.n_independent
-        prior = self._prediction()
+    def _update(self, t: float, sample: dict[str, np.ndarray]) -> Estimate:
+        prior = self._prior(t)
         notes: list[str] = []
-        innov, rejected = None, ()
+        innov, rejected, stacked = None, (), None
         used = np.empty(0, dtype=int)
-        if y is not None:
-            s_full = prior.p_minus[:ni, :ni] + self.xi / self.dt
-            innov, rejected = innovation(y, prior.z, s_full, self.gate, self.names)
+        if sample and prior.state is None:
+            notes.append("the prediction has no kinematic solution: the sample was not used")
+        elif sample:
+            stacked = self._stack(sample, prior)
+            s_full = self._c(stacked) @ prior.p_minus @ self._c(stacked).T + stacked.sample_covariance
+            innov, rejected = innovation(stacked.y, stacked.h, s_full, self.gate, stacked.names)
             used = innov.channels[innov.accepted]
         scale, step = 1.0, None
         if used.size:
-            p_new, gain, scale = self._measurement(used, y, prior)
+            meas = stacked.rows(used)
+            p_new, gain, scale = self._measurement(meas, prior)
+            lay = self.layout
+            correction = Correction(gain[lay.z], gain[lay.w], meas.c1, meas.c2, self._d0(meas, prior))
             try:
-                step = self._step_impl(t, y, gain, used, prior)
-            except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
+                step = self._step_impl(t, correction, prior)
+            except STEP_FAILURES as exc:
                 notes.append(f"Newton-Raphson failed with the measurement ({exc}); "
                              "the step was made again without it (predict-only)")
                 self.counters["newton_failures"] += 1
         if step is None:
             used, p_new, scale = np.empty(0, dtype=int), prior.p_minus, 1.0
             try:
-                step = self._step_impl(t, y, np.zeros((2 * ni, 0)), used, prior)
-            except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
+                step = self._step_impl(t, Correction.none(self.layout.n_z), prior)
+            except STEP_FAILURES as exc:
                 step, substeps = self._substepped_prediction(t, exc)
                 notes.append(f"the predict-only step failed too ({exc}); it was made in {substeps} substeps")
         predict_only = used.size == 0
-        if predict_only and y is not None and not notes:
+        if predict_only and sample and stacked is not None and not notes:
             notes.append("every channel rejected: predict-only step")
         if scale < 1.0:
             notes.append(f"correction limited: measurement covariance inflated by {1.0 / scale:.3g}")
-        self._commit(t, step, p_new, prior)
+        self._commit(t, step, p_new)
         self.counters["predict_only_steps"] += int(predict_only)
         self.counters["rejected_channels"] += sum(r.reason != "non-finite value" for r in rejected)
         self.counters["limited_corrections"] += int(scale < 1.0)
         return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), step.iterations, innov,
                         rejected, predict_only, tuple(notes), scale)
 
-    def _prediction(self) -> _Prediction:
-        """The model's prediction of the next instant from the current estimate (nothing changes)."""
-        dt, s = self.dt, self.state
-        qdd = s.r @ self.dw + s.c
-        return _Prediction(
-            z=predict_positions(self.z, self.zd, self.dw, self._dw_previous, dt),
-            w=self.w + dt * self.dw,
-            q_guess=s.q + dt * s.qd + 0.5 * dt**2 * qdd,
-            zhat=2.0 / dt * self.z + self.zd,
-            what=2.0 / dt * self.w + self.dw,
-            p_minus=self._blocks.transition.apply(self.p),
-        )
+    # ------------------------------------------------------------------ one step
+    def _prior(self, t: float) -> _Prior:
+        """The model's prediction of ``t`` from the current estimate, its kinematics and P-."""
+        start = StepStart(self.t, self.state, self.z, self.zd, self.w, self.dw, self._dw_previous)
+        pred = start.predict(self.dt)
+        try:
+            state = self.kinematics.kinematics(pred.q_guess, pred.z, pred.w, t)
+        except STEP_FAILURES:
+            state = None      # no sensor can be read there; the step itself says more
+        return _Prior(start, pred, state, self._blocks.transition.apply(self.p))
 
-    def _substepped_prediction(self, t: float, first_error: Exception) -> tuple[_Step, int]:
+    def _stack(self, sample: dict[str, np.ndarray], prior: _Prior) -> StackedMeasurement:
+        """The sensors of the sample evaluated at the prediction: y, h(x-), C1, C2, R_d."""
+        a = self._blocks.a
+        lay = self.layout
+        zdd = self.kinematics.accelerations(prior.state) if self._needs_accelerations else None
+        point = MeasurementPoint(self.kinematics, prior.state, zdd, a[lay.w, lay.z], a[lay.w, lay.w])
+        return stack_measurement(self.sensors, sample, point)
+
+    def _c(self, meas: StackedMeasurement) -> np.ndarray:
+        """``C = [C1 C2]`` (m x 2 n_i)."""
+        c = np.zeros((meas.size, self.layout.size))
+        c[:, self.layout.z] = meas.c1
+        if meas.c2 is not None:
+            c[:, self.layout.w] = meas.c2
+        return c
+
+    @staticmethod
+    def _d0(meas: StackedMeasurement, prior: _Prior) -> np.ndarray:
+        """``d0 = h(x-) - C1 z- - C2 w- - y`` (:class:`~observer.trapezoidal.Correction`)."""
+        d0 = meas.h - meas.c1 @ prior.prediction.z - meas.y
+        return d0 if meas.c2 is None else d0 - meas.c2 @ prior.prediction.w
+
+    def _measurement(self, meas: StackedMeasurement, prior: _Prior) -> tuple[np.ndarray, np.ndarray, float]:
+        """P at the new instant and the gain for the channels of ``meas``, with the correction limit.
+
+        Returns ``P``, ``K = P C^T (Xi / s)^{-1}`` with ``Xi = R_d dt``, and ``s``.
+        """
+        c = self._c(meas)
+        xi = meas.sample_covariance * self.dt
+        delta = meas.h - meas.y           # Delta at the prediction
+        blocks, lay = self._blocks, self.layout
+        scale = 1.0
+        for _ in range(4):   # the gain grows a little as P shrinks less: check again
+            p_new = riccati_step(self.p, blocks.a, c, self.theta, xi / scale, self.dt, blocks.transition)
+            gain = kalman_gain(p_new, c, xi / scale)
+            excess = max(
+                self.dt * _largest_eigenvalue(c @ gain) / self.max_gain_step,
+                np.max(np.abs(gain[lay.z] @ delta)) / self.max_correction_rate,
+                np.max(np.abs(gain[lay.w] @ delta)) / self.max_correction_acceleration,
+            )
+            if excess <= 1.0 + 1e-6:
+                break
+            scale /= excess
+        return p_new, gain, scale
+
+    def _step_impl(self, t: float, correction: Correction, prior: _Prior) -> StepResult:
+        """Solve Eq. (19) for z at ``t`` with the Kalman terms ``correction`` (none: predict-only)."""
+        result = trapezoidal_step(self.kinematics, prior.start, t, self.dt, correction, self._blocks,
+                                  self._linearization, self.acceleration_tol, self.max_iter, prior.prediction,
+                                  prior.state, step_label=f" (observer step {self.counters['steps'] + 1})")
+        self.counters["residual_evaluations"] += result.residual_evaluations
+        return result
+
+    def _substepped_prediction(self, t: float, first_error: Exception) -> tuple[StepResult, int]:
         """The model alone from the current estimate to ``t`` in 2, 4 or 8 trapezoidal substeps.
 
         The last resort of an update: where even the predict-only step's Newton-Raphson
@@ -358,171 +424,57 @@ class EKFObserver:
                 integ.restart(self.t, self.state, self.w)
                 for _ in range(substeps):
                     integ.step()
-            except (NewtonError, PositionProblemError, np.linalg.LinAlgError):
+            except STEP_FAILURES:
                 continue
             finally:
                 if integ is not None:
                     self.counters["newton_iterations"] += integ.counters["newton_iterations"]
             self.counters["substepped_predictions"] += 1
-            return _Step(integ.z, integ.zd, integ.zdd, integ.zd, integ.state, 0, self._blocks), substeps
+            return StepResult(integ.t, integ.state, integ.z, integ.zd, integ.zd, integ.zdd, 0, 0, 0,
+                              self._blocks, False), substeps
         raise NewtonError(f"observer step to t = {t:.6f} s failed without the measurement too, "
                           f"also in 8 substeps: {first_error}") from first_error
 
-    def _measurement(self, used: np.ndarray, y: np.ndarray, prior: _Prediction
-                     ) -> tuple[np.ndarray, np.ndarray, float]:
-        """P at the new instant and the gain for the channels ``used``, with the correction limit.
-
-        Returns ``P``, ``K = P C^T (Xi_A / s)^{-1}`` and ``s``.
-        """
-        ni = self.kinematics.n_independent
-        c = np.zeros((used.size, 2 * ni))
-        c[np.arange(used.size), used] = 1.0
-        xi = self.xi[np.ix_(used, used)]
-        delta = prior.z[used] - y[used]
-        blocks = self._blocks
-        scale = 1.0
-        for _ in range(4):   # the gain grows a little as P shrinks less: check again
-            p_new = riccati_step(self.p, blocks.a, c, self.theta, xi / scale, self.dt, blocks.transition)
-            gain = kalman_gain(p_new, c, xi / scale)
-            excess = max(
-                self.dt * _largest_eigenvalue(gain[used]) / self.max_gain_step,     # of K1 C1 = C1 K1
-                np.max(np.abs(gain[:ni] @ delta)) / self.max_correction_rate,
-                np.max(np.abs(gain[ni:] @ delta)) / self.max_correction_acceleration,
-            )
-            if excess <= 1.0 + 1e-6:
-                break
-            scale /= excess
-        return p_new, gain, scale
-
-    def _commit(self, t: float, step: _Step, p_new: np.ndarray, prior: _Prediction) -> None:
+    def _commit(self, t: float, step: StepResult, p_new: np.ndarray) -> None:
         """The new estimate replaces the old one: the only place the observer's state changes."""
         check_positive_semidefinite("P", p_new, f"at t = {t:.6f} s")
         self._dw_previous = self.dw
         self.t, self.z, self.w, self.dw, self.zd, self.state = t, step.z, step.w, step.dw, step.zd, step.state
         self.p = p_new
-        self._blocks = step.blocks
+        if step.refreshed:
+            self._blocks = step.tangent
         self.counters["steps"] += 1
         self.counters["newton_iterations"] += step.iterations
         if self.counters["steps"] % self.refresh_every == 0:
             self._blocks = self._linearization(step.state)
-
-    @staticmethod
-    def _correction_terms(gain: np.ndarray, used: np.ndarray, y: np.ndarray | None, ni: int
-                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``K1 C1``, ``K2 C1`` (n_i square) for ``C1 = I[used]``, and y on the used channels
-        (zero elsewhere), so that ``K C1 (z - y_full)`` is ``K Delta``."""
-        k1c, k2c, y_full = np.zeros((ni, ni)), np.zeros((ni, ni)), np.zeros(ni)
-        k1c[:, used] = gain[:ni]
-        k2c[:, used] = gain[ni:]
-        if used.size:
-            y_full[used] = y[used]
-        return k1c, k2c, y_full
-
-    def _step_impl(self, t: float, y: np.ndarray | None, gain: np.ndarray, used: np.ndarray,
-                   prior: _Prediction) -> _Step:
-        """Solve Eq. (19) for z at ``t`` with the gain of the channels ``used`` (none: predict-only)."""
-        ni, dt = self.kinematics.n_independent, self.dt
-        k1c, k2c, y_full = self._correction_terms(gain, used, y, ni)
-        tol = position_tolerance(self.acceleration_tol, dt, prior.z)
-        evaluated: list[tuple[np.ndarray, KinematicState, np.ndarray]] = []   # the last trial point
-
-        def trial(z: np.ndarray) -> tuple[KinematicState, np.ndarray, np.ndarray, np.ndarray]:
-            delta = z - y_full          # only the used columns of K1 C1, K2 C1 are non-zero
-            w = 2.0 / dt * z - prior.zhat + k1c @ delta        # Eq. (16)
-            dw = 2.0 / dt * w - prior.what                     # Eq. (17)
-            return self.kinematics.kinematics(prior.q_guess, z, w, t), delta, w, dw
-
-        def residual(z: np.ndarray) -> np.ndarray:
-            self.counters["residual_evaluations"] += 1
-            state, delta, _, dw = trial(z)
-            mbar, qbar = self.kinematics.projected(state)
-            evaluated[:] = [(z, state, mbar)]
-            return 0.25 * dt**2 * (mbar @ dw - qbar + mbar @ (k2c @ delta))    # Eq. (18)
-
-        blocks = self._blocks
-        eye = np.eye(ni)
-        total = 0
-        for attempt in range(2):
-            if attempt == 1:   # stale linearization: refresh it at the prediction
-                blocks = self._linearization(trial(prior.z)[0])
-            _, rkr, rcr = blocks[:3]
-            force_part = 0.25 * dt**2 * (rkr + rcr @ (2.0 / dt * eye + k1c))
-            gain_part = 0.5 * dt * (k1c + 0.5 * dt * k2c)
-
-            def solve(rhs: np.ndarray) -> np.ndarray:
-                # Eq. (20) with C1 = I[used], C2 = 0, at the last trial point's own Mbar
-                mbar = evaluated[0][2]
-                return LUFactor(mbar + mbar @ gain_part + force_part).solve(rhs)
-
-            converged, iterations, z = newton(residual, solve, prior.z, tol, self.max_iter, contraction_limit=0.8)
-            total += iterations
-            if converged:
-                break
-        if not converged:
-            raise NewtonError(f"observer Newton-Raphson did not converge at t = {t:.6f} s "
-                              f"(step {self.counters['steps'] + 1}) in {total} iterations, tangent refreshed")
-        delta = z - y_full
-        w = 2.0 / dt * z - prior.zhat + k1c @ delta
-        dw = 2.0 / dt * w - prior.what
-        # the converged z is the last trial point plus a correction below tol: move that
-        # point's kinematics to it to first order instead of solving them again
-        z_last, state_last, _ = evaluated[0]
-        state = self.kinematics.with_velocity(state_last, w, z - z_last)
-        if not (np.all(np.isfinite(state.q)) and np.all(np.isfinite(w))):
-            raise NewtonError(f"non-finite observer state at t = {t:.6f} s (step {self.counters['steps'] + 1})")
-        return _Step(z, w, dw, w - k1c @ delta, state, total, blocks)
 
 
 @dataclass
 class TwoSizeObserver(EKFObserver):
     """The 2 n_i formulation: trapezoidal rule on both sets of Eq. (13), unknowns (z, w).
 
-    Residual ``r1 = z - z_n - dt/2 (zd_n + w - K1 Delta)``,
-    ``r2 = w - w_n - dt/2 (dw_n + Mbar^{-1} (Qbar - Mbar K2 Delta))``, solved by Newton with
-    a forward-difference Jacobian of size 2 n_i (refreshed once if it stalls). The
-    tolerance on w is the acceleration tolerance times dt/2 (a leftover in w is one of
-    ``2/dt`` times it in dw, Eq. 15).
+    :func:`observer.trapezoidal.two_size_step` on the same Kalman terms; everything else
+    (gain, gate, limits, retries) is the n_i observer's.
     """
 
-    def _step_impl(self, t: float, y: np.ndarray | None, gain: np.ndarray, used: np.ndarray,
-                   prior: _Prediction) -> _Step:
-        ni, dt = self.kinematics.n_independent, self.dt
-        k1c, k2c, y_full = self._correction_terms(gain, used, y, ni)
+    def _step_impl(self, t: float, correction: Correction, prior: _Prior) -> StepResult:
+        result = two_size_step(self.kinematics, prior.start, t, self.dt, correction, self.acceleration_tol,
+                               self.max_iter, self.fd_step, step_label=f" (observer step {self.counters['steps'] + 1})")
+        self.counters["residual_evaluations"] += result.residual_evaluations
+        return StepResult(result.t, result.state, result.z, result.zd, result.w, result.dw, result.iterations,
+                          result.residual_evaluations, result.factorizations, self._blocks, False)
 
-        def accel(z: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, KinematicState]:
-            state = self.kinematics.kinematics(prior.q_guess, z, w, t)
-            mbar, qbar = self.kinematics.projected(state)
-            return la.solve(mbar, qbar, assume_a="pos") - k2c @ (z - y_full), state
 
-        def residual(x: np.ndarray) -> np.ndarray:
-            self.counters["residual_evaluations"] += 1
-            z, w = x[:ni], x[ni:]
-            dw, _ = accel(z, w)
-            return np.concatenate([
-                z - self.z - 0.5 * dt * (self.zd + w - k1c @ (z - y_full)),
-                w - self.w - 0.5 * dt * (self.dw + dw),
-            ])
-
-        x0 = np.concatenate([prior.z, prior.w])
-        tol = np.concatenate([position_tolerance(self.acceleration_tol, dt, prior.z),
-                              np.maximum(0.5 * self.acceleration_tol * dt, ROUNDOFF * np.abs(prior.w))])
-        x, total = x0, 0
-        for _attempt in range(2):   # the second with the Jacobian at the last iterate
-            r0 = residual(x)
-            jac = np.empty((2 * ni, 2 * ni))
-            for j in range(2 * ni):
-                dx = np.zeros(2 * ni)
-                dx[j] = self.fd_step
-                jac[:, j] = (residual(x + dx) - r0) / self.fd_step
-            converged, iterations, x = newton(residual, LUFactor(jac).solve, x, tol, self.max_iter,
-                                              contraction_limit=0.8)
-            total += iterations
-            if converged:
-                break
-        if not converged:
-            raise NewtonError(f"2n_i observer Newton-Raphson did not converge at t = {t:.6f} s")
-        z, w = x[:ni], x[ni:]
-        dw, state = accel(z, w)
-        if not (np.all(np.isfinite(state.q)) and np.all(np.isfinite(w))):
-            raise NewtonError(f"non-finite 2n_i observer state at t = {t:.6f} s")
-        return _Step(z, w, dw, w - k1c @ (z - y_full), state, total, self._blocks)
+def _observer_sensors(kinematics: MatrixR, xi: np.ndarray | None, names: Sequence[str] | None,
+                      sensors: Sequence[Sensor] | Mapping[str, Sensor] | None, dt: float) -> dict[str, Sensor]:
+    """The observer's sensors: given, or the paper's ``h = z`` with intensity ``xi``."""
+    if (xi is None) == (sensors is None):
+        raise ValueError("give either xi (the paper's sensors h = z) or sensors, not both or neither")
+    if sensors is not None:
+        table = dict(sensors) if isinstance(sensors, Mapping) else sensor_table(list(sensors))
+        if not table:
+            raise ValueError("sensors: at least one sensor is needed")
+        return table
+    ni = kinematics.n_independent
+    xi = check_covariance("Xi", xi, ni)
+    return {"z": coordinate_sensor(kinematics, "z", names, xi / dt)}

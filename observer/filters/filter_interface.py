@@ -142,6 +142,17 @@ class StateObserver(Protocol):
     def update(self, t: float, y: np.ndarray | None) -> Estimate: ...
 
 
+def check_time(t: float, t_last: float, dt: float) -> None:
+    """A sample's time stamp must be ``t_last + dt`` (relative tolerance 1e-9); raises
+    :class:`MeasurementError` naming it."""
+    expected = t_last + dt
+    if not np.isfinite(t) or abs(t - expected) > 1e-9 * max(1.0, abs(t)):
+        raise MeasurementError(
+            f"measurement at t = {t!r} s: expected the next sample at t = {expected:.9g} s "
+            f"(fixed step {dt} s, time stamps must increase by it)"
+        )
+
+
 def check_measurement(t: float, y: np.ndarray | None, t_last: float, dt: float, size: int) -> np.ndarray | None:
     """Validate one sample before it reaches a filter.
 
@@ -166,12 +177,7 @@ def check_measurement(t: float, y: np.ndarray | None, t_last: float, dt: float, 
     MeasurementError
         Naming the offending time stamp or shape.
     """
-    expected = t_last + dt
-    if not np.isfinite(t) or abs(t - expected) > 1e-9 * max(1.0, abs(t)):
-        raise MeasurementError(
-            f"measurement at t = {t!r} s: expected the next sample at t = {expected:.9g} s "
-            f"(fixed step {dt} s, time stamps must increase by it)"
-        )
+    check_time(t, t_last, dt)
     if y is None:
         return None
     try:

@@ -10,7 +10,14 @@ Model, in the symbols of :mod:`observer.filters.ekf` and :mod:`observer.integrat
 State ``x = (z, w)`` of size ``n = 2 n_i``. Process, one step ``t_k -> t_k + dt``::
 
     x_{k+1} = f_d(x_k) + process noise,       covariance Q_d
-    y_{k+1} = C x_{k+1} + sensor noise,       covariance R_d,    C = [I 0]   (Eq. 11)
+    y_{k+1} = h(x_{k+1}) + sensor noise,      covariance R_d
+
+with h any of the sensors of :mod:`observer.sensors` (the paper's ``h = z``, ``C = [I 0]``,
+Eq. 11, by default); a sample is ``{sensor: values}`` as for the EKF. filterpy draws the
+update's sigma points anew from ``(x-, P-)``; h is evaluated at each of them through its
+own kinematics at ``t_{k+1}`` (position, velocity and, for an accelerometer, acceleration
+problems and the model's accelerations), or read from z where every sensor of the sample
+is an independent coordinate (the paper's).
 
 with ``f_d`` one step of the model's trapezoidal rule, Eqs. (14)-(20) with the Kalman
 terms zero: from ``(z_k, w_k)`` the position and velocity problems give ``q_k`` (seeded
@@ -39,9 +46,13 @@ Merwe's scaled sigma points with ``lambda = alpha^2 (n + kappa) - n``::
     Wm_i = Wc_i = 1 / (2 (n + lambda))
 
 predict: ``x- = sum Wm_i f_d(chi_i)``, ``P- = sum Wc_i (f_d(chi_i) - x-)(f_d(chi_i) - x-)^T + Q_d``;
-update (h linear, so the unscented transform of h is exact)::
+update, with ``h_i = h(chi_i)`` the sigma points' outputs and ``y- = sum Wm_i h_i``::
 
-    S = C P- C^T + R_d,   K = P- C^T S^{-1},   x = x- + K (y - C x-),   P = P- - K S K^T
+    S = sum Wc_i (h_i - y-)(h_i - y-)^T + R_d,   P_xy = sum Wc_i (chi_i - x-)(h_i - y-)^T,
+    K = P_xy S^{-1},   x = x- + K (y - y-),   P = P- - K S K^T
+
+(for the paper's linear h the transform is exact: ``y- = C x-``, ``S = C P- C^T + R_d``).
+The gate acts on the channels present before the update, with this S.
 
 Defaults ``alpha = 1, beta = 2, kappa = 0`` give ``lambda = 0``: every weight is
 non-negative (``Wm_0 = 0``, ``Wc_0 = 2``), so ``P-`` is positive definite by
@@ -60,18 +71,27 @@ trapezoidal step of the model, against one step (plus the Riccati equation) for 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from observer.filters.filter_interface import (
-    Estimate, InnovationGate, channel_names, check_measurement, innovation, one_blas_thread,
-)
-from observer.integrator import DEFAULT_ACCELERATION_TOL, NewtonError, TrapezoidalIntegrator
-from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
+from filterpy.kalman import unscented_transform
+from scipy.linalg import block_diag as la_block_diag
+
+from observer.filters.filter_interface import Estimate, InnovationGate, MeasurementError, check_time, innovation, one_blas_thread
 from observer.filters.riccati import CovarianceError, check_covariance
+from observer.filters.state_layout import StateLayout
+from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
+from observer.sensors.kinds import CoordinateSensor
+from observer.sensors.measurement import (
+    MeasurementPoint, Sensor, check_sample, coordinate_sensor, sensor_output, sensor_table,
+)
+from observer.trapezoidal import (
+    DEFAULT_ACCELERATION_TOL, Correction, NewtonError, StepStart, TangentBlocks, trapezoidal_step,
+)
 
 
 class SigmaPointError(NewtonError):
@@ -135,11 +155,11 @@ class UnscentedObserver:
     z0, w0
         Initial estimate of the independent positions and velocities.
     dt
-        Fixed time step (the sensors' sampling period).
+        Fixed time step (the filter's; a sensor may sample less often).
     theta, xi, p0
-        The EKF's continuous process and measurement noise intensities (2n_i, n_i square)
-        and the initial covariance (2n_i square), SPD; converted to ``Q_d = Theta dt``,
-        ``R_d = Xi / dt``.
+        The EKF's continuous process noise intensity (2n_i square), the paper's sensors'
+        measurement intensity (n_i square, or None with ``sensors``) and the initial
+        covariance (2n_i square, SPD); converted to ``Q_d = Theta dt``, ``R_d = Xi / dt``.
     t0
         Time of the initial estimate.
     alpha, beta, kappa
@@ -147,12 +167,16 @@ class UnscentedObserver:
         the distribution (2 is optimal for a Gaussian) and secondary scaling.
     acceleration_tol, max_iter, fd_step
         Newton tolerance on the accelerations, iteration limit and force-difference step
-        of the sigma-point steps (:class:`~observer.integrator.TrapezoidalIntegrator`).
+        of the sigma-point steps (:func:`~observer.trapezoidal.trapezoidal_step`).
     gate
-        Per-channel chi-square gate on the innovation ``y - x-[:n_i]`` with
-        ``S = P-[:n_i, :n_i] + R_d`` (filterpy's S for the channels used).
+        Per-channel chi-square gate on the innovation ``y - y-`` with the unscented S.
     names
-        Channel names for the rejections (default ``z[i]``).
+        Channel names of the paper's sensors (with ``xi``; default ``z[i]``).
+    sensors
+        Measurement models instead of ``xi`` (:mod:`observer.sensors`).
+    set_inputs
+        ``set_inputs(t, u)`` gives the model its inputs at t (see
+        :class:`~observer.filters.ekf.EKFObserver`).
 
     A sigma point that cannot be stepped fails the prediction, which does not depend on
     the sample, so there is no predict-only retry: the update raises
@@ -166,7 +190,7 @@ class UnscentedObserver:
     w0: np.ndarray
     dt: float
     theta: np.ndarray
-    xi: np.ndarray
+    xi: np.ndarray | None
     p0: np.ndarray
     t0: float = 0.0
     alpha: float = 1.0
@@ -177,38 +201,45 @@ class UnscentedObserver:
     fd_step: float = 1e-7
     gate: InnovationGate = InnovationGate()
     names: Sequence[str] | None = None
+    sensors: Sequence[Sensor] | Mapping[str, Sensor] | None = None
+    set_inputs: Callable[[float, Any], None] | None = None
     counters: dict[str, int] = field(default_factory=lambda: {
         "steps": 0, "sigma_point_steps": 0, "newton_iterations": 0, "predict_only_steps": 0,
         "tangent_evaluations": 0, "rejected_channels": 0})
 
     def __post_init__(self) -> None:
         ni = self.kinematics.n_independent
+        self.layout = StateLayout(ni)
         if not (np.isfinite(self.dt) and self.dt > 0.0):
             raise ValueError(f"time step dt = {self.dt!r} must be positive")
         if not (0.0 < self.alpha <= 1.0):
             raise ValueError(f"alpha = {self.alpha!r} must be in (0, 1]")
-        if not (2 * ni + self.kappa > 0.0 and np.isfinite(self.beta)):
-            raise ValueError(f"kappa = {self.kappa!r} must exceed -2 n_i = {-2 * ni}; beta = {self.beta!r}")
-        self.theta = check_covariance("Theta", self.theta, 2 * ni, semidefinite=True)
-        self.xi = check_covariance("Xi", self.xi, ni)
-        self.p0 = check_covariance("P0", self.p0, 2 * ni)
-        self._ni = ni
-        self.names = channel_names(self.names, ni)
-        self.q_d, self.r_d = discrete_covariances(self.theta, self.xi, self.dt)
-        # one integrator for every sigma point: its tangent is reused (modified Newton)
-        self._integrator = TrapezoidalIntegrator(
-            self.kinematics, np.asarray(self.z0, float), np.asarray(self.w0, float), self.dt, t0=self.t0,
-            acceleration_tol=self.acceleration_tol, max_iter=self.max_iter, fd_step=self.fd_step)
+        if not (self.layout.size + self.kappa > 0.0 and np.isfinite(self.beta)):
+            raise ValueError(f"kappa = {self.kappa!r} must exceed -2 n_i = {-self.layout.size}; beta = {self.beta!r}")
+        self.theta = check_covariance("Theta", self.theta, self.layout.size, semidefinite=True)
+        self.p0 = check_covariance("P0", self.p0, self.layout.size)
+        if (self.xi is None) == (self.sensors is None):
+            raise ValueError("give either xi (the paper's sensors h = z) or sensors, not both or neither")
+        if self.sensors is None:
+            xi = check_covariance("Xi", self.xi, ni)
+            self.sensors = {"z": coordinate_sensor(self.kinematics, "z", self.names, xi / self.dt)}
+        elif not isinstance(self.sensors, Mapping):
+            self.sensors = sensor_table(list(self.sensors))
+        self.q_d = self.theta * self.dt
         self.t = self.t0
-        self.state = self._integrator.state
+        q0 = self.kinematics.system.coordinates.initial_vector()
+        self.state = self.kinematics.kinematics(q0, np.asarray(self.z0, float), np.asarray(self.w0, float), self.t0)
         self.z = self.state.q[self.kinematics.iz].copy()
         self.w = np.asarray(self.w0, dtype=float).copy()
-        self.dw = self._integrator.zdd.copy()
-        self.filter = make_unscented_filter(self._propagate, self._measure, np.concatenate([self.z, self.w]),
-                                            self.p0, self.q_d, self.r_d, self.dt,
-                                            self.alpha, self.beta, self.kappa)
+        self.dw = self.kinematics.accelerations(self.state)
+        self._tangent: TangentBlocks | None = None
         self._q_seed = self.state.q
         self._sigma_index = 0
+        self._sigma_outputs: np.ndarray | None = None
+        # R of the filter object is replaced at each update by the channels used
+        self.filter = make_unscented_filter(self._propagate, self._sigma_output, np.concatenate([self.z, self.w]),
+                                            self.p0, self.q_d, np.eye(1), self.dt,
+                                            self.alpha, self.beta, self.kappa)
 
     @property
     def p(self) -> np.ndarray:
@@ -216,31 +247,60 @@ class UnscentedObserver:
         return self.filter.P
 
     # ------------------------------------------------------------------ the model
-    def _measure(self, x: np.ndarray) -> np.ndarray:
-        """``h(x) = z = C x``, ``C = [I 0]`` (Eq. 11)."""
-        return x[:self._ni]
+    def _refresh_tangent(self, state: KinematicState) -> TangentBlocks:
+        """The force part of the sigma-point steps' tangent (Eq. 10's K R, C R)."""
+        self.counters["tangent_evaluations"] += 1
+        _, rkr, rcr = self.kinematics.projected_stiffness_damping(state, self.fd_step)
+        return TangentBlocks(rkr, rcr)
 
     def _propagate(self, x: np.ndarray, dt: float, t: float) -> np.ndarray:
         """``f_d(x)``: one trapezoidal step of the model from ``x = (z, w)`` at ``t`` (Eqs. 14-20)."""
-        ni, integ, k = self._ni, self._integrator, self.kinematics
+        lay, k = self.layout, self.kinematics
         index, self._sigma_index = self._sigma_index, self._sigma_index + 1
-        z, w = x[:ni], x[ni:]
-        before = integ.counters["newton_iterations"]
+        z, w = x[lay.z], x[lay.w]
         try:
-            start = k.kinematics(self._q_seed, z, w, t)   # Eqs. (3)-(4), seeded at the estimate
-            integ.restart(t, start, w)                     # Eq. (6)
-            integ.step()                                   # Eqs. (15), (19), (20)
+            state = k.kinematics(self._q_seed, z, w, t)      # Eqs. (3)-(4), seeded at the estimate
+            start = StepStart(t, state, state.q[k.iz], w, w, k.accelerations(state))   # Eq. (6)
+            result = trapezoidal_step(k, start, t + dt, dt, Correction.none(lay.n_z), self._tangent,
+                                      self._refresh_tangent, self.acceleration_tol, self.max_iter)
         except (PositionProblemError, NewtonError, np.linalg.LinAlgError) as exc:
             raise SigmaPointError(self._sigma_message(index, t, z, w, str(exc))) from exc
-        finally:
-            self.counters["newton_iterations"] += integ.counters["newton_iterations"] - before
-        out = np.concatenate([integ.z, integ.zd])
+        self._tangent = result.tangent
+        self.counters["newton_iterations"] += result.iterations
+        out = np.concatenate([result.z, result.w])
         if not np.all(np.isfinite(out)):
             raise SigmaPointError(self._sigma_message(index, t, z, w, "non-finite state at the step's end"))
         return out
 
+    def _outputs(self, sample: dict[str, np.ndarray], sigmas: np.ndarray, t: float) -> np.ndarray:
+        """The sensors of ``sample`` at each sigma point ``(z, w)`` at ``t``, stacked ``(2n + 1, m)``."""
+        k, lay = self.kinematics, self.layout
+        position = {int(q): i for i, q in enumerate(k.iz)}
+        sensors = [self.sensors[g] for g in sample]
+        if all(isinstance(s, CoordinateSensor) and all(i in position for i in s.index) for s in sensors):
+            columns = [position[i] for s in sensors for i in s.index]     # h = z[columns]
+            return sigmas[:, lay.z][:, columns]
+        accelerations = any(s.level >= 2 for s in sensors)
+        s, dt = self.state, self.dt
+        q_guess = s.q + dt * s.qd + 0.5 * dt**2 * (s.r @ self.dw + s.c)
+        rows = []
+        for x in sigmas:
+            try:
+                state = k.kinematics(q_guess, x[lay.z], x[lay.w], t)
+                point = MeasurementPoint(k, state, k.accelerations(state) if accelerations else None)
+            except (PositionProblemError, np.linalg.LinAlgError) as exc:
+                raise SigmaPointError(f"UKF: a sigma point of the update at t = {t:.6f} s has no kinematic "
+                                      f"solution for its sensors: {exc}") from exc
+            rows.append(np.concatenate([sensor_output(sensor, point) for sensor in sensors]))
+        return np.array(rows)
+
+    def _sigma_output(self, x: np.ndarray) -> np.ndarray:
+        """``h`` of the sigma point filterpy asks for next, on the channels used (in order)."""
+        index, self._sigma_index = self._sigma_index, self._sigma_index + 1
+        return self._sigma_outputs[index]
+
     def _sigma_message(self, index: int, t: float, z: np.ndarray, w: np.ndarray, why: str) -> str:
-        return (f"UKF sigma point {index} of {4 * self._ni + 1} failed in the step "
+        return (f"UKF sigma point {index} of {2 * self.layout.size + 1} failed in the step "
                 f"t = {t:.6f} -> {t + self.dt:.6f} s (|z - z_mean| = {np.max(np.abs(z - self.z)):.3e}, "
                 f"|w - w_mean| = {np.max(np.abs(w - self.w)):.3e}): {why}; a smaller alpha or P "
                 f"brings the sigma points closer to the mean")
@@ -264,18 +324,19 @@ class UnscentedObserver:
 
     def _mean_state(self, t: float) -> KinematicState:
         """The kinematics at the new mean, seeded by a Taylor step of the last estimate's q."""
-        s, dt = self.state, self.dt
+        s, dt, lay = self.state, self.dt, self.layout
         q_guess = s.q + dt * s.qd + 0.5 * dt**2 * (s.r @ self.dw + s.c)
         x = self.filter.x
-        return self.kinematics.kinematics(q_guess, x[:self._ni], x[self._ni:], t)
+        return self.kinematics.kinematics(q_guess, x[lay.z], x[lay.w], t)
 
     # ------------------------------------------------------------------ online API
-    def update(self, t: float, y: np.ndarray | None) -> Estimate:
-        """Feed the measurement ``y`` taken at ``t`` (one step after the last); get the estimate.
+    def update(self, t: float, y: Mapping[str, np.ndarray] | np.ndarray | None, u: Any = None) -> Estimate:
+        """Feed the sample ``y`` taken at ``t`` (one step after the last); get the estimate.
 
-        ``y=None`` (a missing sample) makes a predict-only step: P grows by the spread of
-        the sigma points and Q_d; a NaN channel is a missing channel; channels beyond the
-        gate are left out and named in the estimate.
+        ``y``: ``{sensor: values}`` as for :meth:`observer.filters.ekf.EKFObserver.update`
+        (None: a predict-only step, P grows by the spread of the sigma points and Q_d); a
+        NaN channel is a missing channel; channels beyond the gate are left out and named
+        in the estimate. ``u``: the model's inputs at ``t``.
 
         Raises
         ------
@@ -288,27 +349,36 @@ class UnscentedObserver:
 
         Whatever it raises, the estimate, P and t are left as they were.
         """
-        y = check_measurement(t, y, self.t, self.dt, self._ni)
+        check_time(t, self.t, self.dt)
+        sample = check_sample(y, self.sensors, t)
         x_before, p_before = self.filter.x.copy(), self.filter.P.copy()
         try:
             with one_blas_thread():
-                return self._update(t, y)
+                if self.set_inputs is not None:
+                    self.set_inputs(t, u)
+                elif u is not None:
+                    raise MeasurementError(f"inputs u given at t = {t:.6f} s, but the observer's model takes none")
+                return self._update(t, sample)
         except BaseException:
             self.filter.x, self.filter.P = x_before, p_before
             raise
 
-    def _update(self, t: float, y: np.ndarray | None) -> Estimate:
-        ni = self._ni
+    def _update(self, t: float, sample: dict[str, np.ndarray]) -> Estimate:
         newton_before = self.counters["newton_iterations"]
         self._predict(t)
         innov, rejected = None, ()
         used = np.empty(0, dtype=int)
-        if y is not None:
-            s_full = self.filter.P[:ni, :ni] + self.r_d
-            innov, rejected = innovation(y, self.filter.x[:ni], s_full, self.gate, self.names)
+        if sample:
+            names = tuple(c for g in sample for c in self.sensors[g].info.channels)
+            y = np.concatenate([sample[g] for g in sample])
+            r_d = la_block_diag(*(self.sensors[g].info.sample_covariance for g in sample))
+            outputs = self._outputs(sample, self.filter.sigmas_f, t)
+            y_minus, s_full = unscented_transform(outputs, self.filter.Wm, self.filter.Wc, r_d)
+            innov, rejected = innovation(y, y_minus, s_full, self.gate, names)
             used = innov.channels[innov.accepted]
         if used.size:
-            self.filter.update(y[used], R=self.r_d[np.ix_(used, used)], hx=lambda x: x[used])
+            self._sigma_outputs, self._sigma_index = outputs[:, used], 0
+            self.filter.update(y[used], R=r_d[np.ix_(used, used)])
             self.filter.P = 0.5 * (self.filter.P + self.filter.P.T)
             self._check_p(t, "measurement update")
         state = self._mean_state(t)
@@ -316,12 +386,11 @@ class UnscentedObserver:
         # commit: nothing below can fail
         self.t, self.state, self.dw = t, state, dw
         self.z = state.q[self.kinematics.iz].copy()
-        self.w = self.filter.x[ni:].copy()
+        self.w = self.filter.x[self.layout.w].copy()
         self.counters["steps"] += 1
         self.counters["predict_only_steps"] += int(used.size == 0)
         self.counters["rejected_channels"] += sum(r.reason != "non-finite value" for r in rejected)
-        self.counters["tangent_evaluations"] = self._integrator.counters["tangent_evaluations"]
         iterations = self.counters["newton_iterations"] - newton_before
-        notes = ("every channel rejected: predict-only step",) if y is not None and used.size == 0 else ()
+        notes = ("every channel rejected: predict-only step",) if sample and used.size == 0 else ()
         return Estimate(self.t, self.z.copy(), self.w.copy(), self.filter.P.copy(), iterations, innov,
                         rejected, used.size == 0, notes)

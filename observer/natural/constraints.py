@@ -150,6 +150,10 @@ class QuadraticConstraints:
         """``d(Phi_q)/dt qd + Phi_tt``: what ``Phi_q qdd`` must cancel (no Phi_qt here)."""
         return self._hq(qd) @ qd - self._drive(t, 2)
 
+    def hessian_product(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``Phi_qq[x, Y]``: row k, column j is ``x^T H_k Y[:, j]`` (``(m, k)``), exact."""
+        return self._hq(x) @ y
+
 
 @dataclass(frozen=True)
 class _Angle:
@@ -251,6 +255,37 @@ class AngleConstraints:
             + 2.0 * w * (c * (_dot(ud, a) + _dot(u, ad)) - s * (_dot(ud, b) + _dot(u, bd)))
             + 2.0 * (s * _dot(ud, ad) + c * _dot(ud, bd))
         )
+
+
+    def hessian_product(self, q: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``Phi_qq[x, Y]``: the symmetric bilinear form whose diagonal is :meth:`acceleration_term`.
+
+        With ``ud = U x``, ``ad = A x``, ``bd = B x``, ``w = x[theta]`` (and the same from
+        each column of Y, marked ``'``)::
+
+            B = -w w' (u.a s + u.b c) + c [w (ud'.a + u.ad') + w' (ud.a + u.ad)]
+                - s [w (ud'.b + u.bd') + w' (ud.b + u.bd)] + s (ud.ad' + ud'.ad) + c (ud.bd' + ud'.bd)
+
+        ``(count, k)`` for Y of shape ``(n, k)``.
+        """
+        y = np.asarray(y)
+        if not self.items:
+            return np.zeros((0, y.shape[1]))
+        ev = self._evaluator()
+        u, a, b = ev.values(ev.u, q), ev.values(ev.a, q), ev.values(ev.b, q)
+        ud, ad, bd = ev.rates(ev.u, x), ev.rates(ev.a, x), ev.rates(ev.b, x)
+        uy, ay, by = (np.einsum("kin,nj->kij", m.matrix, y) for m in (ev.u, ev.a, ev.b))   # (count, 3, k)
+        s, c = np.sin(q[ev.theta])[:, None], np.cos(q[ev.theta])[:, None]
+        w, wy = x[ev.theta][:, None], y[ev.theta]
+
+        def dot_y(v: np.ndarray, vy: np.ndarray) -> np.ndarray:   # v (count, 3) . vy (count, 3, k)
+            return np.einsum("ki,kij->kj", v, vy)
+
+        ua, ub = _dot(u, a)[:, None], _dot(u, b)[:, None]
+        return (-w * wy * (ua * s + ub * c)
+                + c * (w * (dot_y(a, uy) + dot_y(u, ay)) + wy * (_dot(ud, a) + _dot(u, ad))[:, None])
+                - s * (w * (dot_y(b, uy) + dot_y(u, by)) + wy * (_dot(ud, b) + _dot(u, bd))[:, None])
+                + s * (dot_y(ud, ay) + dot_y(ad, uy)) + c * (dot_y(ud, by) + dot_y(bd, uy)))
 
 
 def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:

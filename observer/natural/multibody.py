@@ -108,6 +108,26 @@ class MultibodySystem:
             self.quadratic.acceleration_term(qd, t), self.angles.acceleration_term(q, qd)
         ])
 
+    def hessian_product(self, q: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``Phi_qq[x, Y]`` (``(m, k)``): the derivative of ``Phi_q x`` along each column of Y."""
+        return np.vstack([self.quadratic.hessian_product(x, y), self.angles.hessian_product(q, x, y)])
+
+    def acceleration_term_derivative(self, q: np.ndarray, qd: np.ndarray, t: float, y: np.ndarray) -> np.ndarray:
+        """``d/dq [dPhi_q/dt qd] Y`` at fixed qd: third derivatives of Phi (``(m, k)``).
+
+        Zero for the quadratic constraints (their Hessians are constant); for the angle
+        constraints by the complex step ``Im T(q + i h y_j) / h`` with ``h = 1e-30``, which
+        has no subtractive cancellation and is exact to round-off for this analytic T.
+        """
+        y = np.asarray(y)
+        out = np.zeros((self.constraint_count, y.shape[1]))
+        if self.angles.size:
+            h = 1e-30
+            rows = slice(self.quadratic.size, None)
+            for j in range(y.shape[1]):
+                out[rows, j] = self.angles.acceleration_term(q + 1j * h * y[:, j], qd).imag / h
+        return out
+
     def applied_forces(self, q: np.ndarray, qd: np.ndarray, t: float) -> np.ndarray:
         """Q(q, qd, t): gravity plus every force element (springs and tires in batches)."""
         if self._batched_from != len(self.forces):   # an element was added after build()
