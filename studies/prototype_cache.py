@@ -41,9 +41,10 @@ from vehicle.run import VehicleRun
 #: where the studies cache the prototype's runs unless told otherwise (``--cache-dir``)
 DEFAULT_CACHE = REPO_ROOT / ".cache" / "prototype"
 #: version of the entry format, in the key file and in the key itself: 2 since the runs
-#: carry their sensors (``VehicleRun.sensors``, issue 9), so that an entry of format 1
-#: (no sensors) is never returned but recomputed
-FORMAT = 2
+#: carry their sensors (``VehicleRun.sensors``, issue 9), 3 since they carry the wheels'
+#: spin axes (``VehicleRun.wheel_spin_axis``), so that an older entry is never returned
+#: but recomputed
+FORMAT = 3
 
 
 class CacheWarning(UserWarning):

@@ -217,7 +217,8 @@ def _run(samples: int = 5, sensors: dict | None = None) -> VehicleRun:
 
 def test_a_file_without_sensors_loads_with_none(tmp_path):
     run = _run()
-    data = {f.name: getattr(run, f.name) for f in dataclasses.fields(run) if f.name != "sensors"}
+    data = {f.name: getattr(run, f.name) for f in dataclasses.fields(run)
+            if f.name not in ("sensors", "wheel_spin_axis")}
     data["channel_names"] = np.asarray(run.channel_names)
     np.savez_compressed(tmp_path / "old.npz", **data)          # the format before issue 9
     assert VehicleRun.load_npz(tmp_path / "old.npz").sensors == {}

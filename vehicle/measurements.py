@@ -97,3 +97,67 @@ def relative_spin_angle(knuckle: np.ndarray, wheel: np.ndarray, wheel_frame: np.
     rel = np.einsum("ji,njk->nik", wheel_frame, np.einsum("nji,njk->nik", knuckle, wheel))
     # rotation about local y: [[c, 0, s], [0, 1, 0], [-s, 0, c]]
     return np.unwrap(np.arctan2(rel[:, 0, 2], rel[:, 0, 0]))
+
+
+#: Quantities the users of an observer want and no production car measures (issue 9,
+#: item 4): name -> (unit, channels per instant). Defined once, here, for every engine
+#: (:func:`vehicle_quantities`): the prototype's truth and the observers' estimates come
+#: from the same formulas.
+#:
+#: * ``sideslip_deg``: ``atan2(v_y, v_x)`` of the chassis CoM velocity in chassis axes;
+#: * ``speed_m_s``: horizontal speed of the CoM (ground frame);
+#: * ``longitudinal_velocity_m_s``, ``lateral_velocity_m_s``: ``v_x``, ``v_y`` above;
+#: * ``roll_deg``, ``pitch_deg``: Cardan angles of the chassis (:func:`cardan_angles`);
+#: * ``yaw_rate_deg_s``: vertical (ground z) component of the chassis angular velocity;
+#: * ``wheel_load_N``, ``longitudinal_force_N``, ``lateral_force_N``: the road's force on
+#:   each tire (fl, fr, rl, rr) in the tire's frame of vehicle/tire.py, ``F . n``,
+#:   ``F . e_x`` and ``F . e_y`` with ``e_x = e x n / |e x n|`` (the wheel's heading on the
+#:   road, e its spin axis), ``e_y = n x e_x``, ``n`` the road normal.
+VEHICLE_QUANTITIES: dict[str, tuple[str, int]] = {
+    "sideslip_deg": ("deg", 1), "speed_m_s": ("m/s", 1), "longitudinal_velocity_m_s": ("m/s", 1),
+    "lateral_velocity_m_s": ("m/s", 1), "roll_deg": ("deg", 1), "pitch_deg": ("deg", 1),
+    "yaw_rate_deg_s": ("deg/s", 1), "wheel_load_N": ("N", 4), "longitudinal_force_N": ("N", 4),
+    "lateral_force_N": ("N", 4),
+}
+
+
+def quantities_from_motion(com_velocity: np.ndarray, rotation: np.ndarray, angular_velocity: np.ndarray,
+                           tire_force: np.ndarray, spin_axis: np.ndarray) -> dict[str, np.ndarray]:
+    """:data:`VEHICLE_QUANTITIES` of N instants: ``(N,)`` or ``(N, 4)`` arrays.
+
+    Parameters
+    ----------
+    com_velocity, angular_velocity
+        ``(N, 3)`` CoM velocity and chassis angular velocity, ground frame.
+    rotation
+        ``(N, 3, 3)`` chassis rotation matrices (columns: chassis axes).
+    tire_force, spin_axis
+        ``(N, 4, 3)`` force of the road on each wheel and its unit spin axis, ground frame.
+    """
+    v_local = np.einsum("nji,nj->ni", rotation, com_velocity)
+    cardan = cardan_angles(rotation)
+    n = np.array([0.0, 0.0, 1.0])
+    e_x = np.cross(spin_axis, n)
+    e_x /= np.linalg.norm(e_x, axis=-1, keepdims=True)
+    e_y = np.cross(n, e_x)
+    return {
+        "sideslip_deg": np.degrees(np.arctan2(v_local[:, 1], v_local[:, 0])),
+        "speed_m_s": np.hypot(com_velocity[:, 0], com_velocity[:, 1]),
+        "longitudinal_velocity_m_s": v_local[:, 0],
+        "lateral_velocity_m_s": v_local[:, 1],
+        "roll_deg": np.degrees(cardan[:, 0]),
+        "pitch_deg": np.degrees(cardan[:, 1]),
+        "yaw_rate_deg_s": np.degrees(angular_velocity[:, 2]),
+        "wheel_load_N": tire_force[..., 2],
+        "longitudinal_force_N": np.einsum("nki,nki->nk", tire_force, e_x),
+        "lateral_force_N": np.einsum("nki,nki->nk", tire_force, e_y),
+    }
+
+
+def vehicle_quantities(run) -> dict[str, np.ndarray]:
+    """:data:`VEHICLE_QUANTITIES` of a recorded :class:`~vehicle.run.VehicleRun` (any engine)."""
+    if run.wheel_spin_axis is None:
+        raise ValueError("the run has no wheel spin axes (recorded before VehicleRun.wheel_spin_axis existed): "
+                         "run it again")
+    return quantities_from_motion(run.com_velocity, run.chassis_rotation, run.chassis_angular_velocity,
+                                  run.tire_force, run.wheel_spin_axis)

@@ -724,6 +724,8 @@ class Prototype:
         channels_arr = np.column_stack(channels)
         tire_force = np.stack([-self._data(f"tire_{n}")[:, 1:4] for n in CORNERS], axis=1)
         wheel_omega = np.stack([self._data(f"wheel_omega_{n}")[:, 1:] for n in CORNERS], axis=1)
+        # the wheel body's y axis is its spin axis (row-major rotation: components 1, 4, 7)
+        spin_axis = np.stack([self._data(f"wheel_rot_{n}")[:, 1:].reshape(-1, 3, 3)[:, :, 1] for n in CORNERS], axis=1)
         run = VehicleRun(
             time=t,
             channels=channels_arr,
@@ -745,6 +747,7 @@ class Prototype:
             newton_iterations=newton,
             jacobian_evaluations=jacobians,
             sensors=self._car_sensor_values(rot, channels_arr),
+            wheel_spin_axis=spin_axis,
         )
         run.check_finite()
         return run

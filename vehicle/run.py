@@ -54,6 +54,7 @@ class VehicleRun:
     jacobian_evaluations: int
     channel_names: tuple[str, ...] = CHANNEL_NAMES
     sensors: dict[str, np.ndarray] = field(default_factory=dict)
+    wheel_spin_axis: np.ndarray | None = None   # (N, 4, 3) unit spin axis of each wheel, ground frame
 
     def __post_init__(self) -> None:
         """Check the sensor groups: known names, ``(N, k)`` with ``k = len(SENSOR_CHANNELS[group])``.
@@ -124,7 +125,8 @@ class VehicleRun:
 
     def save_npz(self, path) -> None:
         """All arrays and scalars into one compressed ``.npz``; sensor group ``g`` as key ``sensor__g``."""
-        data = {f.name: getattr(self, f.name) for f in self.__dataclass_fields__.values() if f.name != "sensors"}
+        data = {f.name: getattr(self, f.name) for f in self.__dataclass_fields__.values()
+                if f.name != "sensors" and getattr(self, f.name) is not None}
         data["channel_names"] = np.asarray(self.channel_names)
         for group, values in self.sensors.items():
             data[SENSOR_KEY_PREFIX + group] = np.asarray(values)
@@ -137,7 +139,7 @@ class VehicleRun:
             kwargs = {"sensors": {key[len(SENSOR_KEY_PREFIX):]: z[key] for key in z.files
                                   if key.startswith(SENSOR_KEY_PREFIX)}}
             for f in cls.__dataclass_fields__.values():
-                if f.name == "sensors":
+                if f.name == "sensors" or (f.name not in z.files and f.default is None):
                     continue
                 v = z[f.name]
                 if f.name == "channel_names":

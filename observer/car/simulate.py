@@ -48,6 +48,7 @@ class _Recorder:
         self.omega = np.empty((n, 3))
         self.tire = np.empty((n, 4, 3))
         self.wheel_omega = np.empty((n, 4, 3))
+        self.spin_axis = np.empty((n, 4, 3))
         self.rack = np.empty(n)
         self.sensors = car_sensors(car)
         self.sensor_values = {name: np.empty((n, s.info.size)) for name, s in self.sensors.items()}
@@ -64,6 +65,7 @@ class _Recorder:
             torque_input=np.asarray(maneuver.rear_torque_N_m.value(t)),
             dt=dt, steps=len(t) - 1, cpu_time_s=cpu, wall_time_s=wall,
             newton_iterations=newton, jacobian_evaluations=jacobians, sensors=self.sensor_values,
+            wheel_spin_axis=self.spin_axis,
         )
         run.check_finite()
         return run
@@ -88,6 +90,7 @@ class _Recorder:
         for i, corner in enumerate(car.corners):
             self.tire[k, i] = corner.tire.evaluate(q, qd).force
             self.wheel_omega[k, i] = corner.wheel.angular_velocity(q, qd)
+            self.spin_axis[k, i] = q[corner.spin_axis:corner.spin_axis + 3]
         r = car.rack.origin
         rack_rel = q[r:r + 3] - (q[o:o + 3] + a @ (np.asarray(car.params.rack.centre_m) - np.asarray(car.params.p1_m)))
         self.rack[k] = rack_rel @ a[:, 1]
