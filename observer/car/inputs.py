@@ -6,7 +6,7 @@ The model reads its inputs while it steps: the rack's rheonomic constraint needs
 element read from, set by whoever steps the model (:meth:`InputSignals.set`) for each
 instant: the model run and the paper's observer from the maneuver's exact functions
 (:func:`maneuver_inputs`), an online observer from the measured signals
-(:class:`MeasuredInputs`). A time between the last two instants set (the substeps of an
+(:class:`InputConditioner`). A time between the last two instants set (the substeps of an
 observer's fallback) is interpolated: the rack by the cubic Hermite through both instants'
 values and rates, the torque linearly. Asked for another time, it raises: a model never
 steps on inputs nobody gave.
@@ -115,7 +115,7 @@ class InputSignals:
 
 
 @dataclass
-class MeasuredInputs:
+class InputConditioner:
     """Inputs from the measured signals: the steering sensor's rack travel and the ECU's torque.
 
     The rack travel arrives every few filter steps, quantized; the rheonomic constraint

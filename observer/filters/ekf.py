@@ -46,7 +46,9 @@ Robustness (see :mod:`observer.filters.filter_interface` for what every update g
   covariance of a step is inflated by ``1 / s``, with the largest ``s <= 1`` for which the
   largest eigenvalue of ``C K`` (those of ``K C`` but zeros) times dt is at most
   ``max_gain_step`` (1: no overshoot), ``|K1 Delta| <= max_correction_rate`` and
-  ``|K2 Delta| <= max_correction_acceleration`` at the prediction. The state and P then
+  ``|K2 Delta| <= max_correction_acceleration`` at the prediction and, with velocity
+  sensors, the spectral radius of ``K1 C2`` at most ``max_velocity_coupling`` (Eq. 16
+  solves ``(I - K1 C2) w = ...`` for w: it must stay well conditioned). The state and P then
   take the same, smaller, part of the measurement, so P stays consistent with the error
   that is left.
 * Atomic update: the step is computed on copies; a step whose Newton-Raphson fails with
@@ -107,6 +109,14 @@ class _Prior(NamedTuple):
     p_minus: np.ndarray      # F P F^T + Q_d
 
 
+def _spectral_radius(m: np.ndarray) -> float:
+    """``max |eig(m)|``, bounded first by the largest row sum."""
+    bound = float(np.max(np.sum(np.abs(m), axis=1))) if m.size else 0.0
+    if bound == 0.0:
+        return 0.0
+    return min(bound, float(np.max(np.abs(np.linalg.eigvals(m)))))
+
+
 def _largest_eigenvalue(ck: np.ndarray) -> float:
     """Spectral radius of ``C K`` (the nonzero eigenvalues of ``K C``), real and non-negative
     as those of ``C P C^T Xi^{-1}``; the row-sum bound first, which is enough in the usual case."""
@@ -163,10 +173,25 @@ class EKFObserver:
         picture leaves out (at 2, the car's clean start overshot and the gate rejected the
         four suspension channels at the third step). At the settled gain of the car
         ``x`` is about 0.44, so the limit acts only while P is large.
+    max_velocity_coupling
+        Limit on the spectral radius of ``K1 C2`` (velocity-level sensors, module
+        docstring): Eq. (16) with ``C2 != 0`` is ``(I - K1 C2) w = ...``, and as the
+        eigenvalues of ``K1 C2`` (which grow as ``1/dt``) approach 1 the velocities stop
+        being a function of the positions and the position-level Newton-Raphson stalls
+        (measured on the car with gyro and wheel speeds: ``cond(I - K1 C2) = 1.3e4`` at a
+        stall). At most 0.5 keeps ``I - K1 C2`` within a factor 3 of the identity.
     max_correction_rate, max_correction_acceleration
         Limits on ``|K1 Delta|`` (z units per second) and ``|K2 Delta|`` (per second
         squared) at the prediction (module docstring); no limit by default, since they
         are in the model's units (:func:`observer.car.simulate.car_observer` sets the car's).
+    measurement
+        ``"continuous"`` (default): the paper's continuous filter, the sample's correction
+        inside the trapezoidal step (Eqs. 13-20). ``"discrete"``: the model's step, then
+        the sample as a discrete EKF update (:meth:`_discrete_update`), the usual
+        continuous-discrete filter for sensors that sample less often than the model
+        steps: a sample every T applied within one step of dt carries all its information
+        in a gain of order ``1/dt`` (and, for velocity sensors, ``I - K1 C2`` singular;
+        see ``max_velocity_coupling``), which a discrete update does not have.
     names
         Channel names of the paper's sensors (with ``xi``; default ``z[i]``).
     sensors
@@ -194,6 +219,8 @@ class EKFObserver:
     max_correction_rate: float = np.inf
     max_correction_acceleration: float = np.inf
     max_gain_step: float = 1.0
+    max_velocity_coupling: float = 0.5
+    measurement: str = "continuous"
     names: Sequence[str] | None = None
     sensors: Sequence[Sensor] | Mapping[str, Sensor] | None = None
     set_inputs: Callable[[float, Any], None] | None = None
@@ -209,6 +236,8 @@ class EKFObserver:
             raise ValueError(f"time step dt = {self.dt!r} must be positive")
         if self.jacobian not in ("finite-difference", "eq10"):
             raise ValueError(f"jacobian = {self.jacobian!r}: use 'finite-difference' or 'eq10'")
+        if self.measurement not in ("continuous", "discrete"):
+            raise ValueError(f"measurement = {self.measurement!r}: use 'continuous' or 'discrete'")
         if self.refresh_every < 1:
             raise ValueError(f"refresh_every = {self.refresh_every!r} must be at least 1")
         if not (np.isfinite(self.acceleration_tol) and self.acceleration_tol > 0.0):
@@ -302,6 +331,8 @@ class EKFObserver:
             return self._update(t, sample)
 
     def _update(self, t: float, sample: dict[str, np.ndarray]) -> Estimate:
+        if self.measurement == "discrete":
+            return self._discrete_update(t, sample)
         prior = self._prior(t)
         notes: list[str] = []
         innov, rejected, stacked = None, (), None
@@ -344,15 +375,77 @@ class EKFObserver:
         return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), step.iterations, innov,
                         rejected, predict_only, tuple(notes), scale)
 
+    def _discrete_update(self, t: float, sample: dict[str, np.ndarray]) -> Estimate:
+        """``measurement="discrete"``: the model's step, then the sample as a discrete update.
+
+        ``x- `` is the model's own step from the estimate (Eqs. 14-20, no Kalman terms),
+        ``P- = F P F^T + Q_d`` (the Lyapunov flow); with ``C = [C1 C2]`` at ``x-``::
+
+            S = C P- C^T + R_d,   K = P- C^T S^{-1},   x = x- + K (y - h(x-)),
+            P = (I - K C) P- (I - K C)^T + K R_d K^T                (Joseph form)
+
+        over the channels the gate accepts. The corrected ``(z, w)`` gets its kinematics
+        from the position problem seeded at ``x-`` and its accelerations from Eq. (6); if
+        that has no solution the sample is dropped (a predict-only step, said in the notes).
+        """
+        prior = self._prior(t, kinematics_at_prediction=False)
+        notes: list[str] = []
+        try:
+            step = self._step_impl(t, Correction.none(self.layout.n_z), prior)
+        except STEP_FAILURES as exc:
+            step, substeps = self._substepped_prediction(t, exc)
+            notes.append(f"the model's step failed ({exc}); it was made in {substeps} substeps")
+        innov, rejected, used, p_new = None, (), np.empty(0, dtype=int), prior.p_minus
+        if sample:
+            lay, a = self.layout, step.tangent.a if hasattr(step.tangent, "a") else self._blocks.a
+            point = MeasurementPoint(self.kinematics, step.state, step.dw, a[lay.w, lay.z], a[lay.w, lay.w])
+            stacked = stack_measurement(self.sensors, sample, point)
+            c_all = self._c(stacked)
+            s_full = c_all @ prior.p_minus @ c_all.T + stacked.sample_covariance
+            innov, rejected = innovation(stacked.y, stacked.h, s_full, self.gate, stacked.names)
+            used = innov.channels[innov.accepted]
+        if used.size:
+            meas = stacked.rows(used)
+            c = self._c(meas)
+            s_used = c @ prior.p_minus @ c.T + meas.sample_covariance
+            gain = la.solve(s_used, c @ prior.p_minus, assume_a="pos").T
+            dx = gain @ (meas.y - meas.h)
+            ikc = np.eye(self.layout.size) - gain @ c
+            p_upd = ikc @ prior.p_minus @ ikc.T + gain @ meas.sample_covariance @ gain.T
+            z, w = step.z + dx[self.layout.z], step.w + dx[self.layout.w]
+            try:
+                state = self.kinematics.kinematics(step.state.q, z, w, t)
+                dw = self.kinematics.accelerations(state)
+                if not (np.all(np.isfinite(state.q)) and np.all(np.isfinite(dw))):
+                    raise NewtonError(f"non-finite corrected state at t = {t:.6f} s")
+            except STEP_FAILURES as exc:
+                notes.append(f"the corrected state has no kinematic solution ({exc}): the sample was dropped")
+                self.counters["newton_failures"] += 1
+                used = np.empty(0, dtype=int)
+            else:
+                step = StepResult(t, state, state.q[self.kinematics.iz], w, w, dw, step.iterations,
+                                  step.residual_evaluations, step.factorizations, step.tangent, step.refreshed)
+                p_new = 0.5 * (p_upd + p_upd.T)
+        predict_only = used.size == 0
+        if predict_only and sample and not notes:
+            notes.append("every channel rejected: predict-only step")
+        self._commit(t, step, p_new, jumped=bool(used.size))
+        self.counters["predict_only_steps"] += int(predict_only)
+        self.counters["rejected_channels"] += sum(r.reason != "non-finite value" for r in rejected)
+        return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), step.iterations, innov,
+                        rejected, predict_only, tuple(notes), 1.0)
+
     # ------------------------------------------------------------------ one step
-    def _prior(self, t: float) -> _Prior:
+    def _prior(self, t: float, kinematics_at_prediction: bool = True) -> _Prior:
         """The model's prediction of ``t`` from the current estimate, its kinematics and P-."""
         start = StepStart(self.t, self.state, self.z, self.zd, self.w, self.dw, self._dw_previous)
         pred = start.predict(self.dt)
-        try:
-            state = self.kinematics.kinematics(pred.q_guess, pred.z, pred.w, t)
-        except STEP_FAILURES:
-            state = None      # no sensor can be read there; the step itself says more
+        state = None          # None: no sensor can be read there; the step itself says more
+        if kinematics_at_prediction:
+            try:
+                state = self.kinematics.kinematics(pred.q_guess, pred.z, pred.w, t)
+            except STEP_FAILURES:
+                pass
         return _Prior(start, pred, state, self._blocks.transition.apply(self.p))
 
     def _stack(self, sample: dict[str, np.ndarray], prior: _Prior) -> StackedMeasurement:
@@ -394,6 +487,7 @@ class EKFObserver:
                 self.dt * _largest_eigenvalue(c @ gain) / self.max_gain_step,
                 np.max(np.abs(gain[lay.z] @ delta)) / self.max_correction_rate,
                 np.max(np.abs(gain[lay.w] @ delta)) / self.max_correction_acceleration,
+                0.0 if meas.c2 is None else _spectral_radius(gain[lay.z] @ meas.c2) / self.max_velocity_coupling,
             )
             if excess <= 1.0 + 1e-6:
                 break
@@ -435,10 +529,13 @@ class EKFObserver:
         raise NewtonError(f"observer step to t = {t:.6f} s failed without the measurement too, "
                           f"also in 8 substeps: {first_error}") from first_error
 
-    def _commit(self, t: float, step: StepResult, p_new: np.ndarray) -> None:
-        """The new estimate replaces the old one: the only place the observer's state changes."""
+    def _commit(self, t: float, step: StepResult, p_new: np.ndarray, jumped: bool = False) -> None:
+        """The new estimate replaces the old one: the only place the observer's state changes.
+
+        ``jumped``: a discrete update moved the state, so the last accelerations are not
+        those of this trajectory (the next prediction takes no jerk term)."""
         check_positive_semidefinite("P", p_new, f"at t = {t:.6f} s")
-        self._dw_previous = self.dw
+        self._dw_previous = None if jumped else self.dw
         self.t, self.z, self.w, self.dw, self.zd, self.state = t, step.z, step.w, step.dw, step.zd, step.state
         self.p = p_new
         if step.refreshed:

@@ -91,6 +91,7 @@ class Innovation:
     standardized: np.ndarray
     accepted: np.ndarray
     nis: float
+    names: tuple[str, ...] = ()     # of every channel of the sample (``channels`` index them)
 
     @property
     def dof(self) -> int:
@@ -231,7 +232,7 @@ def innovation(y: np.ndarray, predicted: np.ndarray, s_full: np.ndarray, gate: I
     acc = np.flatnonzero(accepted)
     nis = float(nu[acc] @ np.linalg.solve(s[np.ix_(acc, acc)], nu[acc])) if acc.size else 0.0
     rejected.sort(key=lambda r: r.channel)
-    return Innovation(present, nu, s, standardized, accepted, nis), tuple(rejected)
+    return Innovation(present, nu, s, standardized, accepted, nis, tuple(names)), tuple(rejected)
 
 
 @cache
