@@ -15,6 +15,7 @@ every ``std_every`` steps.
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -46,77 +47,105 @@ def _exact_samples(truth: VehicleRun, groups: tuple[str, ...], specs) -> tuple[d
     return values, masks
 
 
+@dataclass(frozen=True)
+class CarMeasurements:
+    """What the car's sensors reported on a run: per group ``(N, k)`` values (NaN where the
+    sensor did not sample or has no signal) and ``(N,)`` sampled masks, and the two
+    measured inputs held at every step (rack travel from the steering sensor, the
+    engine-map torque on each rear wheel), on the run's time grid."""
+
+    time: np.ndarray
+    values: dict[str, np.ndarray]
+    sampled: dict[str, np.ndarray]
+    rack_m: np.ndarray
+    rear_torque_N_m: np.ndarray
+    noise: bool
+
+    def samples(self, groups: tuple[str, ...]):
+        """``samples(k)``: the groups that sampled at row k (:func:`run_observer`)."""
+        missing = [g for g in groups if g not in self.values]
+        if missing:
+            raise ValueError(f"no measurements of {missing}; made for {tuple(self.values)}")
+        return samples_from_arrays(self.values, self.sampled, groups=groups)
+
+
+def car_measurements(params: VehicleParameters, truth: VehicleRun, groups: tuple[str, ...],
+                     rng: np.random.Generator | None, *, noise: bool = True, gnss: str = "rtk") -> CarMeasurements:
+    """Measured data of ``groups`` (and the steering, for the inputs) from ``truth``'s true channels.
+
+    ``noise=True``: :func:`vehicle.sensor_noise.measured_samples` and
+    :func:`~vehicle.sensor_noise.measured_inputs` with the error models of
+    ``params.sensors`` (GNSS of grade ``gnss``), every draw from ``rng``; ``noise=False``:
+    the true channels at each sensor's own period and the true inputs.
+    """
+    groups = tuple(dict.fromkeys((*groups, "steering")))
+    missing = [g for g in groups if g not in truth.sensors]
+    if missing:
+        raise ValueError(f"the truth run has no true channels of {missing}: record it with the sensors")
+    specs = params.sensors.noise(gnss)
+    t = truth.time
+    if noise:
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"noise=True needs a seeded numpy.random.Generator, got {rng!r}")
+        measured = measured_samples(t, truth.sensors, specs, rng, groups=groups)
+        values, masks = dict(measured.values), dict(measured.sampled)
+        rack, torque = measured_inputs(t, truth.rack, truth.torque_input, params.sensors, rng,
+                                       rack_samples=values["steering"][:, 0])
+    else:
+        values, masks = _exact_samples(truth, groups, specs)
+        rack, torque = np.asarray(truth.rack, dtype=float), np.asarray(truth.torque_input, dtype=float)
+    return CarMeasurements(t, values, masks, np.asarray(rack, float), np.asarray(torque, float), noise)
+
+
 def observe_car(
     params: VehicleParameters,
     maneuver: Maneuver,
     truth: VehicleRun,
     sensor_set: SensorSet | str,
-    rng: np.random.Generator | None = None,
+    measurements: CarMeasurements,
     *,
-    noise: bool = True,
     covariances=None,
     gnss: str = "rtk",
     std_every: int = 20,
     formulation: str = "n_i",
-    t_end: float | None = None,
     **options,
 ) -> ObserverRun:
-    """The car's EKF observer with the sensors of ``sensor_set`` on measured data of ``truth``.
+    """The car's EKF observer with the sensors of ``sensor_set`` on ``measurements`` of ``truth``.
 
     Parameters
     ----------
     params
-        The model's parameters (the +100 kg "model" variant for the paper's gap); the
-        sensors' error models are taken from ``params.sensors`` (the same file).
+        The model's parameters (the +100 kg "model" variant for the paper's gap).
     maneuver
         The maneuver (exact inputs where the set says so).
     truth
-        The prototype's run with its true sensor channels.
+        The prototype's run (its time grid; the motion is not read).
     sensor_set
         A :class:`~observer.car.sensors.SensorSet` or its name in
         :data:`~observer.car.sensors.SENSOR_SETS`.
-    rng
-        The seeded generator of the measurement errors (needed with ``noise=True``).
-    noise
-        Sensor errors on (``measured_samples``) or the true channels at each sensor's period.
+    measurements
+        :func:`car_measurements` of the set's groups on ``truth`` (the same for every
+        estimator compared on it).
     covariances, gnss, formulation, options
-        As :func:`observer.car.simulate.car_observer`.
+        As :func:`observer.car.simulate.car_observer` (``gnss``: the noise the GNSS
+        sensors assume).
     std_every
         Steps between the virtual sensors' standard deviations (each costs 28 kinematic
         evaluations).
-    t_end
-        Stop there (default: the end of ``truth``).
     """
     sset = SENSOR_SETS[sensor_set] if isinstance(sensor_set, str) else sensor_set
-    if t_end is not None:
-        truth = truth.until(t_end)
-    missing = [g for g in (*sset.measured, "steering") if g not in truth.sensors]
-    if missing:
-        raise ValueError(f"the truth run has no true channels of {missing}: record it with the sensors")
-    if noise and not isinstance(rng, np.random.Generator):
-        raise TypeError(f"noise=True needs a seeded numpy.random.Generator, got {rng!r}")
     if std_every < 1:
         raise ValueError(f"std_every = {std_every!r} must be at least 1")
-    specs = params.sensors.noise(gnss)
-    if noise:
-        measured = measured_samples(truth.time, truth.sensors, specs, rng, groups=(*sset.measured, "steering"))
-        values, masks = dict(measured.values), dict(measured.sampled)
-    else:
-        values, masks = _exact_samples(truth, (*sset.measured, "steering"), specs)
-    samples = samples_from_arrays(values, masks, groups=sset.measured)
-    t = truth.time
+    t = measurements.time
+    if len(t) != len(truth.time) or not np.allclose(t, truth.time, rtol=0.0, atol=1e-12):
+        raise ValueError("measurements and truth are on different time grids")
+    samples = measurements.samples(sset.measured)
     if sset.inputs == "exact":
         inputs, u0, source = None, None, maneuver
     else:
-        if noise:
-            rack, torque = measured_inputs(t, truth.rack, truth.torque_input, params.sensors, rng,
-                                           rack_samples=values["steering"][:, 0])
-        else:
-            rack = np.asarray(truth.rack, dtype=float)
-            torque = np.asarray(truth.torque_input, dtype=float)
+        rack, torque = measurements.rack_m, measurements.rear_torque_N_m
         conditioner = InputConditioner(float(t[0]), float(rack[0]), float(torque[0]))
-        u0 = conditioner.sample()
-        source = None
+        u0, source = conditioner.sample(), None
 
         def inputs(k: int) -> InputSample:
             return conditioner.update(float(t[k]), float(rack[k]), float(torque[k]))
@@ -126,7 +155,6 @@ def observe_car(
     rec = _Recorder(car, len(t) - 1)
     rec.record(obs.state, obs.z, obs.dw)
     virtual = CarVirtualSensors(car)
-    std_rows = list(range(0, len(t), std_every))
     std_values: list[dict] = []
 
     def record(k: int, est) -> None:
@@ -139,7 +167,7 @@ def observe_car(
         result = run_observer(obs, t, samples, inputs, on_update=record)
     motion = rec.run(maneuver, truth.dt, result.cpu_time_s, result.wall_time_s, obs.counters["newton_iterations"],
                      obs.counters["tangent_evaluations"])
-    std_time = t[std_rows[:len(std_values)]]
+    std_time = t[::std_every][:len(std_values)]
     std = {name: np.array([v[name] if v[name].size > 1 else v[name][0] for v in std_values])
            for name in std_values[0]}
     return dataclasses.replace(result, virtual=vehicle_quantities(motion), virtual_std_time=std_time,
