@@ -37,7 +37,7 @@ class ObserverRun:
     time: np.ndarray                       # (N,)
     z: np.ndarray                          # (N, n_i)
     w: np.ndarray                          # (N, n_i)
-    state_std: np.ndarray                  # (N, 2 n_i) sqrt(diag P)
+    state_std: np.ndarray                  # (N, state size) sqrt(diag P): z, w, then parameters
     channel_names: tuple[str, ...]         # every sensor channel of the observer
     standardized_innovation: np.ndarray    # (N, m), NaN without a sample
     rejected: np.ndarray                   # (N, m) bool: present but not used (gate, non-finite)
@@ -131,13 +131,14 @@ class _Collector:
     channel_names: tuple[str, ...]
     n: int
     ni: int
+    state_size: int
     rows: dict[str, np.ndarray] = field(init=False)
     notes: list[tuple[float, str]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         n, ni, m = self.n, self.ni, len(self.channel_names)
         self.rows = {
-            "time": np.empty(n), "z": np.empty((n, ni)), "w": np.empty((n, ni)), "state_std": np.empty((n, 2 * ni)),
+            "time": np.empty(n), "z": np.empty((n, ni)), "w": np.empty((n, ni)), "state_std": np.empty((n, self.state_size)),
             "standardized_innovation": np.full((n, m), np.nan), "rejected": np.zeros((n, m), dtype=bool),
             "nis": np.full(n, np.nan), "nis_dof": np.zeros(n, dtype=int), "predict_only": np.zeros(n, dtype=bool),
             "newton_iterations": np.zeros(n, dtype=int), "correction_scale": np.ones(n),
@@ -193,7 +194,7 @@ def run_observer(
     times = np.asarray(times, dtype=float)
     if channel_names is None:
         channel_names = tuple(c for s in observer.sensors.values() for c in s.info.channels)
-    rec = _Collector(tuple(channel_names), len(times), len(observer.z))
+    rec = _Collector(tuple(channel_names), len(times), len(observer.z), observer.p.shape[0])
     rec.start(float(times[0]), observer.z, observer.w, observer.p)
     cpu0, wall0 = _time.process_time(), _time.perf_counter()
     for k in range(1, len(times)):

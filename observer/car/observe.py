@@ -157,13 +157,15 @@ def observe_car(
     virtual = CarVirtualSensors(car)
     std_values: list[dict] = []
 
+    kinematic = slice(0, obs.layout.parameters.start)     # the (z, w) block of P
+
     def record(k: int, est) -> None:
         rec.record(obs.state, obs.z, obs.dw)
         if k % std_every == 0:
-            std_values.append(virtual.evaluate(obs.state, obs.p).std)
+            std_values.append(virtual.evaluate(obs.state, obs.p[kinematic, kinematic]).std)
 
     with one_blas_thread():
-        std_values.append(virtual.evaluate(obs.state, obs.p).std)
+        std_values.append(virtual.evaluate(obs.state, obs.p[kinematic, kinematic]).std)
         result = run_observer(obs, t, samples, inputs, on_update=record)
     motion = rec.run(maneuver, truth.dt, result.cpu_time_s, result.wall_time_s, obs.counters["newton_iterations"],
                      obs.counters["tangent_evaluations"])

@@ -64,13 +64,36 @@ SENSOR_SETS: dict[str, SensorSet] = {
 }
 
 
-def filter_std(noise: SensorNoise) -> tuple[float, ...]:
-    """``sqrt(noise^2 + bias^2 + resolution^2 / 12)`` per channel (module docstring)."""
-    var = np.square(noise.noise_std) + np.square(noise.bias_std) + noise.resolution**2 / 12.0
+def filter_std(noise: SensorNoise, bias_estimated: bool = False) -> tuple[float, ...]:
+    """``sqrt(noise^2 + bias^2 + resolution^2 / 12)`` per channel (module docstring); without
+    the bias term where the observer estimates the offset."""
+    var = np.square(noise.noise_std) + noise.resolution**2 / 12.0
+    if not bias_estimated:
+        var = var + np.square(noise.bias_std)
     return tuple(float(v) for v in np.sqrt(var))
 
 
-def car_sensors(car: CarModel, gnss: str = "rtk", paper_std: Sequence[float] | None = None) -> dict[str, Sensor]:
+#: a residual sensor offset drifts slowly (temperature): the random walk of an estimated
+#: bias reaches one ``bias_std`` in this time (judgement; a run lasts about 20 s)
+BIAS_DRIFT_TIME_S = 60.0
+
+
+def bias_states(car: CarModel, groups: Sequence[str]) -> dict[str, tuple[tuple[float, ...], tuple[float, ...]]]:
+    """The ``biases`` option of the EKF for the sensor groups whose offsets it estimates:
+    initial std ``bias_std`` of the parameter file, random walk ``bias_std / sqrt(T)``
+    with ``T = BIAS_DRIFT_TIME_S``; a group without a bias figure raises."""
+    noise = car.params.sensors.noise()
+    out = {}
+    for g in groups:
+        std = tuple(float(x) for x in noise[g].bias_std)
+        if not all(x > 0.0 for x in std):
+            raise ValueError(f"sensor {g!r} has no bias figure (bias_std = {std}) to estimate an offset from")
+        out[g] = (std, tuple(x / np.sqrt(BIAS_DRIFT_TIME_S) for x in std))
+    return out
+
+
+def car_sensors(car: CarModel, gnss: str = "rtk", paper_std: Sequence[float] | None = None,
+                estimated_bias: Sequence[str] = ()) -> dict[str, Sensor]:
     """Every sensor group of :data:`vehicle.measurements.SENSOR_CHANNELS` on the in-house car.
 
     Parameters
@@ -82,6 +105,9 @@ def car_sensors(car: CarModel, gnss: str = "rtk", paper_std: Sequence[float] | N
     paper_std
         Per-sample standard deviations of the 14 paper channels (default:
         :class:`~observer.car.covariances.ObserverCovariances`).
+    estimated_bias
+        Groups whose offsets the observer estimates (:func:`bias_states`): their noise
+        leaves the bias out.
     """
     params, system = car.params, car.system
     n = system.n
@@ -95,7 +121,7 @@ def car_sensors(car: CarModel, gnss: str = "rtk", paper_std: Sequence[float] | N
         return SensorInfo(group, channels, (SENSOR_UNITS[group],) * len(channels), tuple(std), period)
 
     def measured(group: str) -> SensorInfo:
-        return info(group, filter_std(noise[group]), noise[group].sample_period_s)
+        return info(group, filter_std(noise[group], group in estimated_bias), noise[group].sample_period_s)
 
     antenna = chassis.point(np.asarray(spec.gnss_antenna_m) - p1)
     rack_rest = chassis.point(np.asarray(params.rack.centre_m) - p1)

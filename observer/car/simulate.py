@@ -15,7 +15,7 @@ from threadpoolctl import threadpool_limits
 
 from observer.car.inputs import InputError, InputSample, maneuver_inputs
 from observer.car.model import CarModel, build_car
-from observer.car.sensors import car_sensors
+from observer.car.sensors import bias_states, car_sensors
 from observer.integrator import DEFAULT_ACCELERATION_TOL, NewtonError, TrapezoidalIntegrator
 from observer.natural.matrix_r import KinematicState, PositionProblemError
 from observer.sensors.measurement import MeasurementPoint, sensor_output
@@ -178,7 +178,7 @@ def car_inputs_setter(car: CarModel, maneuver: Maneuver | None):
 def car_observer(params: VehicleParameters, maneuver: Maneuver | None, dt: float, t0: float = 0.0,
                  covariances=None, z0: np.ndarray | None = None, formulation: str = "n_i",
                  w0: np.ndarray | None = None, sensors: tuple[str, ...] = ("paper",), gnss: str = "rtk",
-                 u0: InputSample | None = None, **options):
+                 u0: InputSample | None = None, estimate_bias: tuple[str, ...] = (), **options):
     """The car's EKF observer, ready for ``update(t, y, u)`` (the online entry point).
 
     The model of ``params`` (the +100 kg car for the paper's study) at rest in its own
@@ -191,7 +191,9 @@ def car_observer(params: VehicleParameters, maneuver: Maneuver | None, dt: float
     GNSS noise of grade ``gnss``); a sample is ``{group: values}`` (an array for a single
     group). ``u``: an :class:`~observer.car.inputs.InputSample` at t, or None for the exact
     inputs of ``maneuver`` (which may then not be None); ``u0`` the inputs at ``t0``
-    (default: the maneuver's, or zero).
+    (default: the maneuver's, or zero). ``estimate_bias``: sensor groups whose offsets
+    the observer estimates (:func:`observer.car.sensors.bias_states`; with
+    ``measurement="discrete"``).
 
     ``formulation``: ``"n_i"`` (Eq. 19, :class:`~observer.filters.ekf.EKFObserver`) or ``"2n_i"``
     (:class:`~observer.filters.ekf.TwoSizeObserver`); ``options`` go to it (``gate``,
@@ -206,7 +208,10 @@ def car_observer(params: VehicleParameters, maneuver: Maneuver | None, dt: float
         raise ValueError(f"formulation = {formulation!r}: use one of {OBSERVER_FORMULATIONS}")
     cov = covariances or ObserverCovariances(dt=dt)
     car = build_car(params)
-    table = car_sensors(car, gnss, paper_std=np.asarray(cov.sensor_std) * np.sqrt(cov.xi_scale))
+    table = car_sensors(car, gnss, paper_std=np.asarray(cov.sensor_std) * np.sqrt(cov.xi_scale),
+                        estimated_bias=estimate_bias)
+    if estimate_bias:
+        options = {"biases": bias_states(car, estimate_bias), **options}
     unknown = [g for g in sensors if g not in table]
     if unknown or not sensors:
         raise ValueError(f"sensors = {tuple(sensors)!r}: use groups of {tuple(table)}")

@@ -64,6 +64,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
+import dataclasses
+
 import numpy as np
 import scipy.linalg as la
 
@@ -196,6 +198,13 @@ class EKFObserver:
         Channel names of the paper's sensors (with ``xi``; default ``z[i]``).
     sensors
         The measurement models (:mod:`observer.sensors`), instead of ``xi``.
+    biases
+        Sensors whose channels carry an estimated constant offset: ``{sensor: (initial
+        std, random-walk std per sqrt(s))}``, one value per channel each. Each becomes a
+        parameter state ``b`` (:class:`~observer.filters.state_layout.StateLayout`), with
+        ``h = h(z, w) + b`` on those channels, ``db/dt = noise`` and P0, Theta extended
+        by the two diagonals; ``measurement="discrete"`` only (the continuous step of
+        Eq. 19 has no parameter rows).
     set_inputs
         ``set_inputs(t, u)``: gives the model its inputs at t (called by every update
         with its ``u``, also None); None for a model without inputs. The inputs at
@@ -224,6 +233,7 @@ class EKFObserver:
     names: Sequence[str] | None = None
     sensors: Sequence[Sensor] | Mapping[str, Sensor] | None = None
     set_inputs: Callable[[float, Any], None] | None = None
+    biases: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None
     counters: dict[str, int] = field(default_factory=lambda: {
         "steps": 0, "newton_iterations": 0, "residual_evaluations": 0, "tangent_evaluations": 0,
         "predict_only_steps": 0, "rejected_channels": 0, "newton_failures": 0, "limited_corrections": 0,
@@ -231,7 +241,6 @@ class EKFObserver:
 
     def __post_init__(self) -> None:
         ni = self.kinematics.n_independent
-        self.layout = StateLayout(ni)
         if not (np.isfinite(self.dt) and self.dt > 0.0):
             raise ValueError(f"time step dt = {self.dt!r} must be positive")
         if self.jacobian not in ("finite-difference", "eq10"):
@@ -246,9 +255,15 @@ class EKFObserver:
             value = getattr(self, name)
             if not (value > 0.0):      # inf: no limit
                 raise ValueError(f"{name} = {value!r} must be positive (inf for no limit)")
-        self.theta = check_covariance("Theta", self.theta, self.layout.size, semidefinite=True)
-        self.p = check_covariance("P0", self.p0, self.layout.size, semidefinite=True)
         self.sensors = _observer_sensors(self.kinematics, self.xi, self.names, self.sensors, self.dt)
+        bias_index, bias_p0, bias_theta = _bias_states(self.biases, self.sensors, 2 * ni)
+        if bias_index and self.measurement != "discrete":
+            raise ValueError("estimated sensor biases need measurement='discrete'")
+        self.layout = StateLayout(ni, len(bias_index))
+        self._bias_index = bias_index
+        self.theta = la.block_diag(check_covariance("Theta", self.theta, 2 * ni, semidefinite=True), bias_theta)
+        self.p = la.block_diag(check_covariance("P0", self.p0, 2 * ni, semidefinite=True), bias_p0)
+        self.b = np.zeros(len(bias_index))
         self._needs_accelerations = any(s.level >= 2 for s in self.sensors.values())
         q0 = self.kinematics.system.coordinates.initial_vector()
         self.t = self.t0
@@ -400,6 +415,7 @@ class EKFObserver:
             lay, a = self.layout, step.tangent.a if hasattr(step.tangent, "a") else self._blocks.a
             point = MeasurementPoint(self.kinematics, step.state, step.dw, a[lay.w, lay.z], a[lay.w, lay.w])
             stacked = stack_measurement(self.sensors, sample, point)
+            stacked = dataclasses.replace(stacked, h=stacked.h + self._bias_of(stacked))
             c_all = self._c(stacked)
             s_full = c_all @ prior.p_minus @ c_all.T + stacked.sample_covariance
             innov, rejected = innovation(stacked.y, stacked.h, s_full, self.gate, stacked.names)
@@ -413,6 +429,7 @@ class EKFObserver:
             ikc = np.eye(self.layout.size) - gain @ c
             p_upd = ikc @ prior.p_minus @ ikc.T + gain @ meas.sample_covariance @ gain.T
             z, w = step.z + dx[self.layout.z], step.w + dx[self.layout.w]
+            b_new = self.b + dx[self.layout.parameters]
             try:
                 state = self.kinematics.kinematics(step.state.q, z, w, t)
                 dw = self.kinematics.accelerations(state)
@@ -426,6 +443,7 @@ class EKFObserver:
                 step = StepResult(t, state, state.q[self.kinematics.iz], w, w, dw, step.iterations,
                                   step.residual_evaluations, step.factorizations, step.tangent, step.refreshed)
                 p_new = 0.5 * (p_upd + p_upd.T)
+                self.b = b_new      # committed with the rest below (nothing after this can fail)
         predict_only = used.size == 0
         if predict_only and sample and not notes:
             notes.append("every channel rejected: predict-only step")
@@ -433,7 +451,7 @@ class EKFObserver:
         self.counters["predict_only_steps"] += int(predict_only)
         self.counters["rejected_channels"] += sum(r.reason != "non-finite value" for r in rejected)
         return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), step.iterations, innov,
-                        rejected, predict_only, tuple(notes), 1.0)
+                        rejected, predict_only, tuple(notes), 1.0, self.b.copy())
 
     # ------------------------------------------------------------------ one step
     def _prior(self, t: float, kinematics_at_prediction: bool = True) -> _Prior:
@@ -457,12 +475,22 @@ class EKFObserver:
         return stack_measurement(self.sensors, sample, point)
 
     def _c(self, meas: StackedMeasurement) -> np.ndarray:
-        """``C = [C1 C2]`` (m x 2 n_i)."""
+        """``C = [C1 C2 C_b]`` (m x state size; ``C_b`` picks the bias of a channel that has one)."""
         c = np.zeros((meas.size, self.layout.size))
         c[:, self.layout.z] = meas.c1
         if meas.c2 is not None:
             c[:, self.layout.w] = meas.c2
+        for row, name in enumerate(meas.names):
+            col = self._bias_index.get(name)
+            if col is not None:
+                c[row, col] = 1.0
         return c
+
+    def _bias_of(self, meas: StackedMeasurement) -> np.ndarray:
+        """The estimated offset of each channel of ``meas`` (0 where none is estimated)."""
+        first = self.layout.parameters.start
+        return np.array([self.b[self._bias_index[name] - first] if name in self._bias_index else 0.0
+                         for name in meas.names])
 
     @staticmethod
     def _d0(meas: StackedMeasurement, prior: _Prior) -> np.ndarray:
@@ -560,6 +588,26 @@ class TwoSizeObserver(EKFObserver):
         self.counters["residual_evaluations"] += result.residual_evaluations
         return StepResult(result.t, result.state, result.z, result.zd, result.w, result.dw, result.iterations,
                           result.residual_evaluations, result.factorizations, self._blocks, False)
+
+
+def _bias_states(biases, sensors: Mapping[str, Sensor], first: int
+                 ) -> tuple[dict[str, int], np.ndarray, np.ndarray]:
+    """State index of each channel with an estimated offset, and the P0 and Theta blocks."""
+    index: dict[str, int] = {}
+    p0, theta = [], []
+    for name, (initial, walk) in (biases or {}).items():
+        if name not in sensors:
+            raise ValueError(f"biases: unknown sensor {name!r}; the observer has {list(sensors)}")
+        channels = sensors[name].info.channels
+        initial, walk = np.broadcast_to(initial, len(channels)), np.broadcast_to(walk, len(channels))
+        for channel, s0, sw in zip(channels, initial, walk):
+            if not (np.isfinite(s0) and s0 > 0.0 and np.isfinite(sw) and sw >= 0.0):
+                raise ValueError(f"biases[{name!r}] for {channel!r}: initial std {s0!r} must be positive, "
+                                 f"random-walk std {sw!r} non-negative")
+            index[channel] = first + len(index)
+            p0.append(s0**2)
+            theta.append(sw**2)
+    return index, np.diag(p0).reshape(len(p0), len(p0)), np.diag(theta).reshape(len(theta), len(theta))
 
 
 def _observer_sensors(kinematics: MatrixR, xi: np.ndarray | None, names: Sequence[str] | None,

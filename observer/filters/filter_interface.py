@@ -1,19 +1,23 @@
 """The online interface every state observer of this package offers.
 
-One measurement in, one estimate out::
+One sample in, one estimate out::
 
-    estimate = observer.update(t, y)      # y: the n_i sensor channels at t, or None
+    estimate = observer.update(t, y, u)    # y: {sensor: values} present at t; u: the model's inputs
 
-so that the same object serves a recorded run (:func:`observer.car.simulate.simulate_observer`,
-``studies.filter_comparison``, ``studies.sensor_faults``) and a live sensor stream. The
-time step is fixed: ``t`` must be one ``dt`` after the last estimate; a missing sample is
-``y=None`` (a predict-only step), a missing channel is NaN.
+so that the same object serves a recorded run (:func:`observer.observer_run.run_observer`,
+the studies) and a live sensor stream. ``y`` maps the names of the observer's sensors
+(:mod:`observer.sensors`) to their values at ``t``; a sensor that did not sample at ``t``
+is absent (multirate sensors), a missing channel is NaN, ``None`` or ``{}`` is a
+predict-only step, and an observer with a single sensor also takes a bare array (the
+paper's 14 channels). The time step is fixed: ``t`` must be one ``dt`` after the last
+estimate. ``u`` goes to the model's ``set_inputs(t, u)`` (the car's rack and torque,
+:mod:`observer.car.inputs`).
 
 What an update guarantees (:class:`observer.filters.ekf.EKFObserver`,
 :class:`observer.filters.ekf.TwoSizeObserver`, :class:`observer.filters.unscented.UnscentedObserver`):
 
-* a malformed sample (wrong size, a time stamp off the grid) raises
-  :class:`MeasurementError` and changes nothing;
+* a malformed sample (an unknown sensor, a value of the wrong size, a time stamp off the
+  grid) raises :class:`MeasurementError` naming it and changes nothing;
 * a channel that is not finite, or whose innovation fails the chi-square gate
   (:class:`InnovationGate`), is not used for that step; the :class:`Estimate` names it
   and says why (:class:`Rejection`);
@@ -26,7 +30,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
 from typing import Protocol
 
@@ -122,6 +126,7 @@ class Estimate:
     predict_only: bool = False
     notes: tuple[str, ...] = ()
     correction_scale: float = 1.0
+    parameters: np.ndarray = field(default_factory=lambda: np.zeros(0))   # estimated parameters (sensor biases)
 
 
 class StateObserver(Protocol):
