@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 
 from observer.car.covariances import ObserverCovariances  # noqa: E402
 from observer.car.simulate import simulate_observer  # noqa: E402
+from observer.metrics import error_metrics  # noqa: E402
 from studies.cli import nonnegative_int, positive_float, run_main  # noqa: E402
 from studies.outputs import check_output_folder, study_output  # noqa: E402
 from studies.prototype_cache import DEFAULT_CACHE, prototype_run  # noqa: E402
@@ -70,9 +71,14 @@ def _noisy(run: VehicleRun, std: np.ndarray, rng: np.random.Generator) -> Vehicl
 
 
 def _second_half_rms(reference: VehicleRun, run: VehicleRun, key: str) -> float:
-    ref, oth = body_quantities(reference)[key], body_quantities(run)[key]
-    half = len(ref) // 2
-    return float(np.sqrt(np.mean((oth[half:] - ref[half:]) ** 2)))
+    """RMS error of body quantity ``key`` over the second half of the run.
+
+    ``sqrt(mean(d**2))`` of ``d = run - reference`` over the samples from
+    ``t[len(t) // 2]`` on (:func:`observer.metrics.error_metrics`; a NaN raises).
+    """
+    t = reference.time
+    return error_metrics(body_quantities(run), body_quantities(reference), t, since_s=t[len(t) // 2],
+                         names=key)[key].rms
 
 
 def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:

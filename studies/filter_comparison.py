@@ -47,6 +47,7 @@ from observer.car.model import build_car
 from observer.car.covariances import ObserverCovariances
 from observer.filters.ekf import EKFObserver
 from observer.integrator import NewtonError, TrapezoidalIntegrator
+from observer.metrics import error_metrics
 from observer.natural.matrix_r import PositionProblemError
 from observer.natural.mechanisms import four_bar
 from observer.car.inputs import maneuver_inputs
@@ -123,27 +124,37 @@ def run_filter(name: str, observer, times: np.ndarray, samples: np.ndarray) -> T
     return Track(np.asarray(times, float), z, w, cpu, dict(observer.counters))
 
 
-def _rms(a: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(a))))
+def _second_half_s(track: Track) -> float:
+    """The first time of the second half of a track, ``t[steps // 2]``."""
+    return float(track.time[track.steps // 2])
 
 
 def _metrics(track: Track, z_true: np.ndarray, w_true: np.ndarray | None) -> dict:
-    half = track.steps // 2
-    out = {"rms_z": _rms(track.z - z_true), "rms_z_second_half": _rms(track.z[half:] - z_true[half:]),
-           "max_z": float(np.abs(track.z - z_true).max())}
+    """RMS and max error of the track's z (and w), all columns pooled, whole run and second half.
+
+    ``rms = sqrt(mean(d**2))``, ``max = max |d|`` of ``d = estimate - truth`` over every
+    sample and column (:func:`observer.metrics.error_metrics`; a NaN raises).
+    """
+    est, ref = {"z": track.z}, {"z": z_true}
     if w_true is not None:
-        out |= {"rms_w": _rms(track.w - w_true), "rms_w_second_half": _rms(track.w[half:] - w_true[half:])}
+        est["w"], ref["w"] = track.w, w_true
+    whole = error_metrics(est, ref, track.time)
+    late = error_metrics(est, ref, track.time, since_s=_second_half_s(track))
+    out = {"rms_z": whole["z"].rms, "rms_z_second_half": late["z"].rms, "max_z": whole["z"].max_abs}
+    if w_true is not None:
+        out |= {"rms_w": whole["w"].rms, "rms_w_second_half": late["w"].rms}
     out |= {"cpu_time_s": track.cpu_s, "cpu_per_step_s": track.cpu_s / track.steps, "steps": track.steps,
             "newton_iterations_per_step": track.counters["newton_iterations"] / track.steps}
     return out
 
 
 def _comparison(tracks: dict[str, Track]) -> dict:
+    """The UKF/EKF cost ratio and the RMS of ``ukf - ekf`` (z, w; columns pooled) over the second half."""
     ekf, ukf = tracks["ekf"], tracks["ukf"]
-    half = ekf.steps // 2
+    late = error_metrics({"z": ukf.z, "w": ukf.w}, {"z": ekf.z, "w": ekf.w}, ekf.time, since_s=_second_half_s(ekf))
     return {"ukf_to_ekf_cpu": ukf.cpu_s / ekf.cpu_s,
-            "rms_ukf_minus_ekf_z_second_half": _rms(ukf.z[half:] - ekf.z[half:]),
-            "rms_ukf_minus_ekf_w_second_half": _rms(ukf.w[half:] - ekf.w[half:])}
+            "rms_ukf_minus_ekf_z_second_half": late["z"].rms,
+            "rms_ukf_minus_ekf_w_second_half": late["w"].rms}
 
 
 # ------------------------------------------------------------------------------ four-bar
@@ -220,10 +231,11 @@ def car_part(args: argparse.Namespace) -> tuple[dict, dict]:
                      "prototype_cached": cached, "alpha": args.car_alpha, "channels": list(proto.channel_names)}
     for name in FILTERS:
         m = _metrics(tracks[name], channels, None)
-        err = tracks[name].z - channels
-        half = len(err) // 2
-        m["rms_per_channel"] = {c: _rms(err[:, k]) for k, c in enumerate(proto.channel_names)}
-        m["rms_per_channel_second_half"] = {c: _rms(err[half:, k]) for k, c in enumerate(proto.channel_names)}
+        names = list(proto.channel_names)
+        whole = error_metrics(tracks[name].z, channels, times, names=names)
+        late = error_metrics(tracks[name].z, channels, times, since_s=_second_half_s(tracks[name]), names=names)
+        m["rms_per_channel"] = {c: whole[c].rms for c in names}
+        m["rms_per_channel_second_half"] = {c: late[c].rms for c in names}
         summary[name] = m
     summary["comparison"] = _comparison(tracks)
     print("car: " + ", ".join(f"{n} RMS p1_z {1e3 * summary[n]['rms_per_channel']['p1_z']:.3f} mm, "

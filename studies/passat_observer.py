@@ -30,10 +30,9 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
 from observer.car.covariances import ObserverCovariances
 from observer.car.simulate import simulate_model, simulate_observer
+from observer.metrics import error_metrics
 from studies.cli import positive_float, run_main
 from studies.outputs import check_output_folder, study_output
 from studies.prototype_cache import DEFAULT_CACHE, prototype_run
@@ -51,17 +50,16 @@ PAPER_TABLE1 = {"prototype": (48.09, 22938), "model": (48.06, 22935), "observer"
 
 
 def errors(reference: VehicleRun, run: VehicleRun) -> dict:
-    """RMS and max error of ``run`` against ``reference``: Fig. 4 quantities and channels."""
-    ref, oth = body_quantities(reference), body_quantities(run)
-    out = {}
-    for key, _ in BODY_QUANTITIES:
-        d = oth[key] - ref[key]
-        out[key] = {"rms": float(np.sqrt(np.mean(d**2))), "max": float(np.abs(d).max())}
-    channels = {}
-    for k, name in enumerate(reference.channel_names):
-        d = run.channels[:, k] - reference.channels[:, k]
-        channels[name] = {"rms": float(np.sqrt(np.mean(d**2))), "max": float(np.abs(d).max())}
-    out["channels"] = channels
+    """RMS and max error of ``run`` against ``reference``: Fig. 4 quantities and channels.
+
+    With ``d = run - reference`` at every sample: ``rms = sqrt(mean(d**2))``,
+    ``max = max |d|`` (:func:`observer.metrics.error_metrics`; a NaN raises).
+    """
+    keys = [key for key, _ in BODY_QUANTITIES]
+    body = error_metrics(body_quantities(run), body_quantities(reference), reference.time, names=keys)
+    channels = error_metrics(run.channels, reference.channels, reference.time, names=list(reference.channel_names))
+    out: dict = {key: {"rms": m.rms, "max": m.max_abs} for key, m in body.items()}
+    out["channels"] = {name: {"rms": m.rms, "max": m.max_abs} for name, m in channels.items()}
     return out
 
 

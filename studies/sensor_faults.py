@@ -87,6 +87,7 @@ from observer.car.covariances import ObserverCovariances  # noqa: E402
 from observer.filters.filter_interface import InnovationGate  # noqa: E402
 from observer.car.perturbed_start import perturbed_start  # noqa: E402
 from observer.car.simulate import car_observer, model_static_state  # noqa: E402
+from observer.metrics import error_metrics  # noqa: E402
 from studies.cli import nonnegative_int, positive_float, positive_int, run_main  # noqa: E402
 from studies.outputs import check_output_folder, study_output  # noqa: E402
 from studies.prototype_cache import DEFAULT_CACHE, prototype_run  # noqa: E402
@@ -382,12 +383,16 @@ def run_cases(inputs: Sequence[CaseInput], jobs: int) -> dict[str, CaseTrack]:
 
 
 # ------------------------------------------------------------------------------ metrics
-def _stats(err: np.ndarray) -> dict:
-    """Max |err| and RMS over the finite samples; None where there are none."""
-    e = err[np.isfinite(err)]
-    if e.size == 0:
-        return {"max": None, "rms": None, "samples": 0}
-    return {"max": float(np.abs(e).max()), "rms": float(np.sqrt(np.mean(e**2))), "samples": int(e.size)}
+def _stats(estimate: np.ndarray, truth: np.ndarray, times: np.ndarray, since_s: float,
+           until_s: float | None = None) -> dict:
+    """Max |d| and RMS of ``d = estimate - truth`` over ``since_s <= t <= until_s``.
+
+    ``max = max |d|``, ``rms = sqrt(mean(d**2))`` over the samples where the estimate
+    is finite (it is NaN after a failed run), ``samples`` of them; None where there are
+    none (:func:`observer.metrics.error_metrics` with ``nan="omit"``).
+    """
+    m = error_metrics(estimate, truth, times, since_s=since_s, until_s=until_s, names="error", nan="omit")["error"]
+    return {"max": m.max_abs, "rms": m.rms, "samples": m.n}
 
 
 def _finite(value: float) -> float | None:
@@ -478,7 +483,6 @@ def case_metrics(fault: Fault, track: CaseTrack, clean: CaseTrack, window: Windo
     # dropouts last the whole run: their errors, like the clean run's, from the fault time (after the start)
     start = onset if window is None or fault.kind == "dropouts" else window.start
     err = track.z[:, k] - truth[:, k]
-    clean_err = clean.z[:, k] - truth[:, k]
     out: dict = {
         "description": fault.description,
         "channel": fault.watched,
@@ -494,20 +498,24 @@ def case_metrics(fault: Fault, track: CaseTrack, clean: CaseTrack, window: Windo
         "errors_from_onset_s": float(times[start]),
     }
     out |= _detection(fault, track, window, inp.samples, inp.sample_present, times)
-    errors = {fault.watched: {**_stats(err[start:]), "clean": _stats(clean_err[start:])}}
+    since = float(times[start])
+    errors = {fault.watched: {**_stats(track.z[:, k], truth[:, k], times, since),
+                              "clean": _stats(clean.z[:, k], truth[:, k], times, since)}}
     first_after = start if window is None or fault.kind == "wrong_start" else window.end
     applicable = window is not None and fault.kind != "dropouts" and track.failure is None
     for j, (name, unit, floor) in enumerate(BODY):
         body_err = track.body[:, j] - truth_body[:, j]
         clean_body_err = clean.body[:, j] - truth_body[:, j]
-        errors[name] = {**_stats(body_err[start:]), "clean": _stats(clean_body_err[start:]), "unit": unit}
+        errors[name] = {**_stats(track.body[:, j], truth_body[:, j], times, since),
+                        "clean": _stats(clean.body[:, j], truth_body[:, j], times, since), "unit": unit}
         body_bound = recovery_bound(np.abs(clean_body_err), floor, inp.dt)
         errors[name]["recovery_time_s"] = (recovery_time(times, np.abs(body_err), body_bound, first_after)
                                            if applicable else None)
     errors[fault.watched]["unit"] = "m"
     out["errors"] = errors
     if window is not None and window.samples:
-        out["max_error_in_window"] = _stats(err[window.start:window.end])["max"]
+        out["max_error_in_window"] = _stats(track.z[:, k], truth[:, k], times, float(times[window.start]),
+                                            float(times[window.end - 1]))["max"]
         out["error_at_last_faulty_sample"] = _finite(abs(err[window.end - 1]))
     if not applicable:
         out["recovery_time_s"] = out["settling_time_within_sensor_std_s"] = None
