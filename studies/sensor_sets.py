@@ -111,7 +111,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from observer.car.sensors import SENSOR_SETS  # noqa: E402
 from studies import sensor_sets_report as rep  # noqa: E402
-from studies.cli import nonnegative_int, positive_float, positive_int, run_main  # noqa: E402
+from studies.cli import positive_float, positive_int, run_main  # noqa: E402
 from studies.outputs import check_output_folder, study_output  # noqa: E402
 from studies.prototype_cache import DEFAULT_CACHE, cache_key, load_entry, prototype_run  # noqa: E402
 from studies.provenance import provenance, write_json  # noqa: E402

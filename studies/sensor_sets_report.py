@@ -166,7 +166,8 @@ def table(summary: dict) -> str:
         lines += ["| aim | value | reached |", "|---|---|---|"]
         for k, v in a.items():
             if isinstance(v, dict) and "aim" in v:
-                lines.append(f"| {k} {v['compare']} {v['aim']:g} | {v['value']:.3g} | {'yes' if v['reached'] else 'no'} |")
+                reached = "yes" if v["reached"] else "no"
+                lines.append(f"| {k} {v['compare']} {v['aim']:g} | {v['value']:.3g} | {reached} |")
     lines += ["", "Cells: RMS error, mean ± sample std over seeds (max |error|, mean over seeds). Every sample of "
               "the run, from rest; sideslip only where the prototype's speed exceeds "
               f"{summary['parameters']['sideslip_min_speed_m_s']:g} m/s. Wheel loads in % of the prototype's static "
