@@ -53,7 +53,11 @@ class CarVirtualSensors:
         return {k: v[0] if v.ndim == 2 else v for k, v in out.items()}
 
     def evaluate(self, state: KinematicState, p: np.ndarray | None = None) -> VirtualEstimate:
-        """Values at ``state``; with P (2 n_i square, order (z, w)) also their standard deviations."""
+        """Values at ``state``; with P also their standard deviations.
+
+        P is an observer's covariance with z and w first (its ``(z, w)`` block is used;
+        parameter states after them, such as sensor offsets, do not enter).
+        """
         g0 = self.values(state.q, state.qd)
         if p is None:
             return VirtualEstimate(state.t, g0, None)
@@ -69,7 +73,8 @@ class CarVirtualSensors:
             e[j] = eps
             faster = k.with_velocity(state, w + e)
             jac[:, ni + j] = (_flatten(self.values(faster.q, faster.qd)) - flat0) / eps
-        var = np.einsum("ij,jk,ik->i", jac, p, jac)
+        p_xw = np.asarray(p)[:2 * ni, :2 * ni]
+        var = np.einsum("ij,jk,ik->i", jac, p_xw, jac)
         std = np.sqrt(np.maximum(var, 0.0))
         out, i = {}, 0
         for name in VEHICLE_QUANTITIES:
