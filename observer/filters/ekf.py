@@ -78,8 +78,9 @@ from observer.filters.riccati import (
 from observer.filters.state_layout import StateLayout
 from observer.integrator import TrapezoidalIntegrator
 from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
+from observer.sensors.kinds import coordinate_sensor
 from observer.sensors.measurement import (
-    MeasurementPoint, Sensor, StackedMeasurement, check_sample, coordinate_sensor, sensor_table, stack_measurement,
+    MeasurementPoint, Sensor, StackedMeasurement, check_sample, sensor_table, stack_measurement,
 )
 from observer.trapezoidal import (
     DEFAULT_ACCELERATION_TOL, Correction, NewtonError, Prediction, StepResult, StepStart, trapezoidal_step,

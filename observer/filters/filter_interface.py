@@ -38,10 +38,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from observer.natural.matrix_r import KinematicState, MatrixR
-
-
-class MeasurementError(ValueError):
-    """A measurement sample is malformed: wrong size or out of time order."""
+from observer.sensors.measurement import MeasurementError  # noqa: F401  (the interface's error)
 
 
 @dataclass(frozen=True)

@@ -85,9 +85,9 @@ from observer.filters.filter_interface import Estimate, InnovationGate, Measurem
 from observer.filters.riccati import CovarianceError, check_covariance
 from observer.filters.state_layout import StateLayout
 from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
-from observer.sensors.kinds import CoordinateSensor
+from observer.sensors.kinds import CoordinateSensor, coordinate_sensor
 from observer.sensors.measurement import (
-    MeasurementPoint, Sensor, check_sample, coordinate_sensor, sensor_output, sensor_table,
+    MeasurementPoint, Sensor, check_sample, sensor_output, sensor_table,
 )
 from observer.trapezoidal import (
     DEFAULT_ACCELERATION_TOL, Correction, NewtonError, StepStart, TangentBlocks, trapezoidal_step,

@@ -25,13 +25,15 @@ basis, i.e. on the constraint manifold).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from observer.natural.bodies import NaturalBody
 from observer.natural.coordinates import Linear3
-from observer.sensors.measurement import SensorInfo
+from observer.natural.matrix_r import MatrixR
+from observer.sensors.measurement import Sensor, SensorInfo
 
 
 def _selection(index: tuple[int, ...], n: int) -> np.ndarray:
@@ -211,3 +213,16 @@ class ProjectedDisplacementSensor:
         rel = self.a.value(q) - self.b.value(q)
         h_q = self.direction.value(q) @ (self.a - self.b).matrix(self.n) + rel @ self.direction.matrix(self.n)
         return h_q[None, :], None, None
+
+
+def coordinate_sensor(kinematics: MatrixR, name: str, names: Sequence[str] | None, sample_covariance: np.ndarray
+                      ) -> Sensor:
+    """The paper's sensors: every independent coordinate, ``h = z`` (Eq. 11), with a full
+    per-sample covariance; channel names ``z[i]`` by default."""
+    ni = kinematics.n_independent
+    channels = tuple(f"z[{i}]" for i in range(ni)) if names is None else tuple(str(x) for x in names)
+    if len(channels) != ni:
+        raise ValueError(f"{len(channels)} channel names given for {ni} channels")
+    cov = np.asarray(sample_covariance, dtype=float)
+    info = SensorInfo(name, channels, ("-",) * ni, tuple(np.sqrt(np.diag(cov))), None, cov)
+    return CoordinateSensor(info, tuple(int(i) for i in kinematics.iz), kinematics.system.n)

@@ -30,6 +30,10 @@ from observer.natural.matrix_r import KinematicState, MatrixR
 from observer.natural.sensitivities import acceleration_sensitivities, velocity_sensitivity
 
 
+class MeasurementError(ValueError):
+    """A measurement sample is malformed: an unknown sensor, a wrong size, out of time order."""
+
+
 @dataclass(frozen=True)
 class SensorInfo:
     """Name, channel names and units, noise and sample period of a sensor.
@@ -196,11 +200,9 @@ def check_sample(sample: Mapping[str, np.ndarray] | np.ndarray | None, sensors: 
     """A sample as ``{sensor: values}`` in the observer's sensor order, checked.
 
     ``None`` or ``{}``: no sample. An array is accepted where the observer has one sensor.
-    Raises :class:`~observer.filters.filter_interface.MeasurementError` naming an unknown
+    Raises :class:`MeasurementError` naming an unknown
     sensor or a value of the wrong size; NaN values are kept (missing channels).
     """
-    from observer.filters.filter_interface import MeasurementError
-
     if sample is None:
         return {}
     if not isinstance(sample, Mapping):
@@ -235,18 +237,3 @@ def sensor_table(sensors: Sequence[Sensor]) -> dict[str, Sensor]:
             raise ValueError(f"two sensors are named {s.info.name!r}")
         out[s.info.name] = s
     return out
-
-
-def coordinate_sensor(kinematics: MatrixR, name: str, names: Sequence[str] | None, sample_covariance: np.ndarray
-                      ) -> Sensor:
-    """The paper's sensors: every independent coordinate, ``h = z`` (Eq. 11), with a full
-    per-sample covariance; channel names ``z[i]`` by default."""
-    from observer.sensors.kinds import CoordinateSensor
-
-    ni = kinematics.n_independent
-    channels = tuple(f"z[{i}]" for i in range(ni)) if names is None else tuple(str(x) for x in names)
-    if len(channels) != ni:
-        raise ValueError(f"{len(channels)} channel names given for {ni} channels")
-    cov = np.asarray(sample_covariance, dtype=float)
-    info = SensorInfo(name, channels, ("-",) * ni, tuple(np.sqrt(np.diag(cov))), None, cov)
-    return CoordinateSensor(info, tuple(int(i) for i in kinematics.iz), kinematics.system.n)
