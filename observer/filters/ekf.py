@@ -509,7 +509,7 @@ class EKFObserver:
         delta = meas.h - meas.y           # Delta at the prediction
         blocks, lay = self._blocks, self.layout
         scale = 1.0
-        for _ in range(4):   # the gain grows a little as P shrinks less: check again
+        for attempt in range(4):   # the gain grows a little as P shrinks less: check again
             p_new = riccati_step(self.p, blocks.a, c, self.theta, xi / scale, self.dt, blocks.transition)
             gain = kalman_gain(p_new, c, xi / scale)
             excess = max(
@@ -518,7 +518,7 @@ class EKFObserver:
                 np.max(np.abs(gain[lay.w] @ delta)) / self.max_correction_acceleration,
                 0.0 if meas.c2 is None else _spectral_radius(gain[lay.z] @ meas.c2) / self.max_velocity_coupling,
             )
-            if excess <= 1.0 + 1e-6:
+            if excess <= 1.0 + 1e-6 or attempt == 3:   # the scale returned is the one P and K used
                 break
             scale /= excess
         return p_new, gain, scale
