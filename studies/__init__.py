@@ -9,15 +9,24 @@ the imports are done). Imported as a library, this package changes no signal han
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
 
 
 def _interrupted_while_importing(signum: int, frame: object) -> None:
+    """Print the plain message and leave at once.
+
+    Raising here (SystemExit) would unwind through whatever import is running, and an
+    extension module's C initialisation turns it into an ImportError with a traceback
+    (seen when the signal landed inside numpy's import under load). Nothing has been
+    written yet, so there is nothing to clean up: ``os._exit``.
+    """
     name = sys.orig_argv[2] if len(sys.orig_argv) > 2 else "studies"
-    print(f"{name}: interrupted", file=sys.stderr)
-    raise SystemExit(130)
+    sys.stderr.write(f"{name}: interrupted\n")
+    sys.stderr.flush()
+    os._exit(130)
 
 
 # ``python -m studies.x``: runpy imports this package while sys.argv[0] is still "-m"
