@@ -194,10 +194,13 @@ def traces_figure(tr: dict, model: dict | None, label: str, set_name: str):
     lo, hi = _window(t, tr["rack_m"])
     ts = tr["multibody_std_time"]
 
+    # the band only in the window and where the car moves (at rest the sideslip's std is unbounded)
+    shown = (ts >= lo) & (ts <= hi) & (np.interp(ts, t, tr["truth"]["speed_m_s"]) > 1.0)
+
     def band(ax, values, std):
         mid = np.interp(ts, t, values)
-        ax.fill_between(ts, mid - 2 * std, mid + 2 * std, color="tab:blue", alpha=0.25, lw=0,
-                        label="multibody ±2σ")
+        ax.fill_between(ts[shown], (mid - 2 * std)[shown], (mid + 2 * std)[shown], color="tab:blue", alpha=0.25,
+                        lw=0, label="multibody ±2σ")
 
     ax = axes[0, 0]
     ax.plot(t, tr["truth"]["sideslip_deg"], "k", lw=1.2, label="prototype")
@@ -213,12 +216,13 @@ def traces_figure(tr: dict, model: dict | None, label: str, set_name: str):
     moving = tr["truth"]["speed_m_s"] > 1.0
     ax.plot(t, np.where(moving, tr["multibody"]["sideslip_deg"] - tr["truth"]["sideslip_deg"], np.nan),
             color="tab:blue", lw=1, label="multibody")
-    ax.fill_between(ts, -2 * tr["multibody_std"]["sideslip_deg"], 2 * tr["multibody_std"]["sideslip_deg"],
-                    color="tab:blue", alpha=0.2, lw=0, label="multibody ±2σ")
+    s2 = 2 * tr["multibody_std"]["sideslip_deg"][shown]
+    ax.fill_between(ts[shown], -s2, s2, color="tab:blue", alpha=0.2, lw=0, label="multibody ±2σ")
     if "single_track" in tr:
         ax.plot(t, np.where(moving, tr["single_track"]["sideslip_deg"] - tr["truth"]["sideslip_deg"], np.nan),
                 color="tab:orange", lw=1, label="single-track")
         s = tr["single_track_std"]["sideslip_deg"]
+        s = np.where(moving & (t >= lo) & (t <= hi), s, np.nan)
         ax.plot(t, 2 * s, color="tab:orange", lw=0.6, ls=":", label="single-track ±2σ")
         ax.plot(t, -2 * s, color="tab:orange", lw=0.6, ls=":")
     ax.set_ylabel("sideslip error (deg), speed > 1 m/s")
@@ -244,9 +248,17 @@ def traces_figure(tr: dict, model: dict | None, label: str, set_name: str):
             ax.plot(t, tr["single_track"][key], color="tab:orange", lw=1, label="single-track (axle)")
         ax.set_ylabel(f"F_y {axle} axle (N)")
         ax.legend(fontsize=7)
+    inside = (t >= lo) & (t <= hi)
     for ax in axes.ravel():
         ax.grid(alpha=0.3)
         ax.set_xlim(lo, hi)
+        ys = [np.asarray(line.get_ydata(), float) for line in ax.get_lines()
+              if len(line.get_xdata()) == len(t)]
+        ys = np.concatenate([y[inside] for y in ys]) if ys else np.array([])
+        ys = ys[np.isfinite(ys)]
+        if ys.size:
+            pad = 0.1 * max(float(ys.max() - ys.min()), 1e-9)
+            ax.set_ylim(float(ys.min()) - pad, float(ys.max()) + pad)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
     fig.suptitle(f"{label}: set {set_name}, seed 0: prototype, model, multibody observer, single-track EKF")
