@@ -21,8 +21,9 @@ table; every run goes through :func:`studies.sensor_sets_runs.observe`, so a new
 is one line there)::
 
     paper           {}                          continuous EKF, Eq. (2), a sample every step
-    esc, esc_gnss,  {"measurement": "discrete"}  the model's step, then each sample as a
-    esc_suspension                               discrete update (10 ms / 100 ms sensors)
+    esc, esc_gnss,  {"measurement": "discrete",  the model's step, then each sample as a
+    esc_suspension   "estimate_bias":            discrete update (10 ms / 100 ms sensors);
+                     ("accelerometer", "gyro")}  the IMU's offsets are filter states
 
 and the defaults of :func:`observer.car.observe.observe_car` otherwise (GNSS grade
 ``rtk``, virtual-sensor stds every 20 steps).

@@ -43,12 +43,16 @@ from vehicle.run_plots import BODY_QUANTITIES, body_quantities
 #: the EKF's options per sensor set (keyword arguments of ``observe_car``, hence of
 #: ``car_observer`` and the EKF). ``measurement="discrete"``: each sample is a discrete
 #: update after the model's step (the ESC signals sample every 10 ms, GNSS every 100 ms);
+#: ``estimate_bias``: the IMU's residual offsets are states of the filter (the model tells
+#: a roll or a yaw rate from an offset: on the lane change, without them, roll and yaw-rate
+#: errors were 0.17 deg and 0.25 deg/s RMS, with them 0.06 deg and 0.10 deg/s, one seed);
 #: the paper's set keeps the continuous EKF of Eq. (2) with a sample every step.
+_ESC = {"measurement": "discrete", "estimate_bias": ("accelerometer", "gyro")}
 OBSERVER_OPTIONS: dict[str, dict] = {
     "paper": {},
-    "esc": {"measurement": "discrete"},
-    "esc_gnss": {"measurement": "discrete"},
-    "esc_suspension": {"measurement": "discrete"},
+    "esc": dict(_ESC),
+    "esc_gnss": dict(_ESC),
+    "esc_suspension": dict(_ESC),
 }
 #: GNSS grade of the sets with GNSS (the data and the noise the filter assumes)
 GNSS = "rtk"
