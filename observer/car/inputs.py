@@ -90,7 +90,8 @@ class InputSignals:
             return prev
         h = cur.t - prev.t
         x = (t - prev.t) / h
-        # cubic Hermite on the rack (value and rate at both ends), its derivatives
+        # cubic Hermite on the rack (value and rate at both ends) and its time derivatives:
+        # s = h00 s0 + h h10 v0 + h01 s1 + h h11 v1 with x = (t - t0) / h, d/dt = (1/h) d/dx
         h00, h10, h01, h11 = 2 * x**3 - 3 * x**2 + 1, x**3 - 2 * x**2 + x, -2 * x**3 + 3 * x**2, x**3 - x**2
         d00, d10, d01, d11 = (6 * x**2 - 6 * x) / h, 3 * x**2 - 4 * x + 1, (-6 * x**2 + 6 * x) / h, 3 * x**2 - 2 * x
         e00, e10, e01, e11 = (12 * x - 6) / h**2, (6 * x - 4) / h, (-12 * x + 6) / h**2, (6 * x - 2) / h
@@ -98,8 +99,8 @@ class InputSignals:
         return InputSample(
             float(t),
             h00 * s0 + h * h10 * v0 + h01 * s1 + h * h11 * v1,
-            d00 * s0 + h * d10 * v0 + d01 * s1 + h * d11 * v1,
-            e00 * s0 + h * e10 * v0 + e01 * s1 + h * e11 * v1,
+            d00 * s0 + d10 * v0 + d01 * s1 + d11 * v1,
+            e00 * s0 + e10 * v0 + e01 * s1 + e11 * v1,
             (1.0 - x) * prev.rear_torque_N_m + x * cur.rear_torque_N_m,
         )
 
