@@ -440,9 +440,13 @@ def two_size_step(
         zd = w - correction.k1 @ correction.delta(z, w) if correction.channels else w
         return np.concatenate([z - start.z - 0.5 * dt * (start.zd + zd), w - start.w - 0.5 * dt * (start.dw + dw)])
 
-    x = np.concatenate([pred.z, pred.w])
+    # Newton's start for w: the Taylor step of the observer's own w. The trapezoidal
+    # ``2/dt z- - zhat`` carries the last step's correction ``K1 Delta`` through zd_n; in
+    # the start transient, where that correction is large, Newton from there failed
+    w0 = start.w + dt * start.dw
+    x = np.concatenate([pred.z, w0])
     tol = np.concatenate([position_tolerance(acceleration_tol, dt, pred.z),
-                          np.maximum(0.5 * acceleration_tol * dt, ROUNDOFF * np.abs(pred.w))])
+                          np.maximum(0.5 * acceleration_tol * dt, ROUNDOFF * np.abs(w0))])
     total = 0
     for _attempt in range(2):   # the second with the Jacobian at the last iterate
         r0 = residual(x)

@@ -148,3 +148,23 @@ def test_car_observer_survives_a_yaw_outlier_at_standstill():
     assert np.all(np.isfinite(est.z)) and np.all(np.isfinite(est.p))
     assert abs(est.z[3] - y[3]) < 5e-4               # pulled most of the way to the outlier
     assert obs.counters["predict_only_steps"] == 30
+
+
+def test_both_formulations_agree_on_the_car_through_the_start_transient():
+    """The paper's car observer from rest, where the correction limit acts in the first
+    steps (large P0, precise sensors): n_i and 2 n_i give the same estimates. Regression:
+    a 2 n_i Newton started from the trapezoidal w (which carries the last step's K1 Delta)
+    failed there, 18 steps in the first 0.3 s went predict-only and the estimates parted by
+    7.6e-3."""
+    from observer.car.simulate import simulate_model, simulate_observer
+    from vehicle.maneuver import load_maneuver
+    from vehicle.parameters import load_parameters
+
+    maneuver = load_maneuver()
+    truth = simulate_model(load_parameters(), maneuver, DT, 0.1)          # the +100 kg gap below
+    runs = {f: simulate_observer(load_parameters(variant="model"), maneuver, truth, formulation=f)
+            for f in ("n_i", "2n_i")}
+    (a, ca), (b, cb) = runs["n_i"], runs["2n_i"]
+    assert ca["limited_corrections"] > 0 and cb["limited_corrections"] == ca["limited_corrections"]
+    assert cb["newton_failures"] == 0 and cb["predict_only_steps"] == 0
+    assert np.abs(a.channels - b.channels).max() < 1e-8        # measured 6e-10 over 0.3 s on the prototype's data
