@@ -51,8 +51,8 @@ def test_loads_and_stays_within_rack_travel(maneuver):
 
 
 def test_torque_plan(maneuver):
-    knots = list(zip(maneuver.rear_torque_N_m.times, maneuver.rear_torque_N_m.values))
-    assert knots == pytest.approx(TORQUE_KNOTS)
+    knots = np.column_stack([maneuver.rear_torque_N_m.times, maneuver.rear_torque_N_m.values])
+    np.testing.assert_allclose(knots, np.asarray(TORQUE_KNOTS, dtype=float), rtol=1e-12, atol=0.0)
     assert maneuver.torque(5.0) == pytest.approx(650.0)
     for t in (9.2, T0, COS, maneuver.t_end_s):  # the hold torque through the steer, to the end
         assert maneuver.torque(t) == pytest.approx(27.3)
