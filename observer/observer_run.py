@@ -54,6 +54,7 @@ class ObserverRun:
     virtual_std_time: np.ndarray | None = None                         # (M,)
     virtual_std: dict[str, np.ndarray] = field(default_factory=dict)   # name -> (M,) or (M, k)
     motion: Any = None                                                 # a VehicleRun of the estimate, if recorded
+    update_wall_time_s: np.ndarray | None = None                       # (N,) latency of each update, NaN at the start
 
     def __post_init__(self) -> None:
         n = len(self.time)
@@ -92,6 +93,8 @@ class ObserverRun:
             "time", "z", "w", "state_std", "standardized_innovation", "rejected", "nis", "nis_dof",
             "predict_only", "newton_iterations", "correction_scale")}
         data["channel_names"] = np.asarray(self.channel_names)
+        if self.update_wall_time_s is not None:
+            data["update_wall_time_s"] = self.update_wall_time_s
         for name, v in self.virtual.items():
             data[f"virtual__{name}"] = v
         if self.virtual_std_time is not None:
@@ -190,21 +193,28 @@ def run_observer(
         of virtual sensors).
     channel_names
         Columns of the innovations (default: every channel of ``observer.sensors``).
+
+    The run's ``cpu_time_s`` and ``wall_time_s`` are those of the updates with their
+    samples and inputs (what an online user pays), not of the recording or ``on_update``;
+    ``update_wall_time_s`` holds each update's wall-clock time (its latency).
     """
     times = np.asarray(times, dtype=float)
     if channel_names is None:
         channel_names = tuple(c for s in observer.sensors.values() for c in s.info.channels)
     rec = _Collector(tuple(channel_names), len(times), len(observer.z), observer.p.shape[0])
     rec.start(float(times[0]), observer.z, observer.w, observer.p)
-    cpu0, wall0 = _time.process_time(), _time.perf_counter()
+    cpu = 0.0     # timed: the samples, inputs and updates, not the recording
+    latency = np.full(len(times), np.nan)
     for k in range(1, len(times)):
+        cpu0, wall0 = _time.process_time(), _time.perf_counter()
         est = observer.update(float(times[k]), samples(k), None if inputs is None else inputs(k))
+        cpu, latency[k] = cpu + _time.process_time() - cpu0, _time.perf_counter() - wall0
         rec.add(k, est)
         if on_update is not None:
             on_update(k, est)
-    cpu, wall = _time.process_time() - cpu0, _time.perf_counter() - wall0
     return ObserverRun(**rec.rows, channel_names=tuple(channel_names), notes=tuple(rec.notes),
-                       counters=dict(observer.counters), cpu_time_s=cpu, wall_time_s=wall)
+                       counters=dict(observer.counters), cpu_time_s=cpu, wall_time_s=float(np.sum(latency[1:])),
+                       update_wall_time_s=latency)
 
 
 def samples_from_arrays(values: Mapping[str, np.ndarray], sampled: Mapping[str, np.ndarray] | None = None,

@@ -49,6 +49,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from observer.natural.compiled.kinematics import CompiledMatrixR
 from observer.natural.dense_solvers import LUFactor
 from observer.natural.matrix_r import KinematicState, MatrixR
 
@@ -369,6 +370,10 @@ def trapezoidal_step(
     NewtonError
         Not converged with a refreshed tangent either, or a non-finite state; names t.
     """
+    if isinstance(kinematics, CompiledMatrixR):     # the same step in one compiled call
+        from observer.compiled_trapezoidal import compiled_trapezoidal_step
+        return compiled_trapezoidal_step(kinematics, start, t, dt, correction, tangent, refresh_tangent,
+                                         acceleration_tol, max_iter, prediction, predicted_state, step_label)
     eqs = StepEquations(kinematics, start, t, dt, correction, prediction, predicted_state)
     pred = eqs.prediction
     tol = position_tolerance(acceleration_tol, dt, pred.z)

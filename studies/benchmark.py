@@ -2,16 +2,24 @@
 
 CPU time and Newton iterations of the in-house model and of the observer (model +100 kg
 with the EKF) against the Exudyn prototype on the same maneuver, measured side by side:
-the runs alternate (prototype, model, observer, ...) in one process, ``--repeats`` times,
-and the study reports medians and the medians of the per-repeat ratios, so that a noisy,
-shared machine affects all alike. The n_i and 2 n_i observer formulations are compared
-the same way over ``--formulation-t-end`` seconds. Profiles of the model and of the
-observer (cProfile, ``--profile-t-end`` seconds) show where their time goes.
+the runs alternate (prototype, model, observer with the paper's sensors, observer with the
+``esc`` sensor set, ...) in one process, ``--repeats`` times, and the study reports medians
+and the medians of the per-repeat ratios, so that a noisy, shared machine affects all
+alike. The model and the observers run on the compiled path (:mod:`observer.natural.compiled`);
+an observer's CPU time is that of its ``update(t, y, u)`` calls with their samples and
+inputs (what an online user pays), the model's that of its steps with their inputs, not the
+recording of the runs. The n_i and 2 n_i observer formulations are compared the same way
+over ``--formulation-t-end`` seconds. Profiles of the model and of the observer (cProfile,
+``--profile-t-end`` seconds) show where their time goes.
 
-Online latency: the observer fed one sample at a time, as from a live sensor stream, over
-the first ``--latency-t-end`` seconds; the wall-clock time of each ``update(t, y)`` gives
-its median, 90th and 99th percentiles and maximum, the share of updates that miss the
-``dt`` deadline, and the cost of the steps that refresh the linearization (A, Eq. 9).
+Online latency: each observer fed one sample at a time, as from a live sensor stream, over
+the whole maneuver (``--observer-t-end`` to shorten both observers' runs); the wall-clock time of each update
+gives its median, 90th and 99th percentiles and maximum, the share of updates that miss
+the ``dt`` deadline, and the cost of the steps that refresh the linearization (A, Eq. 9).
+
+Start-up: the time of a fresh process that builds the car and runs a few model steps and
+observer updates, with an empty compilation cache (cold: numba compiles every kernel) and
+with the cache that run left (warm), and on the numpy reference path.
 
 Writes ``--out`` (default ``results/benchmark/``): ``summary.json``, ``table.md``,
 ``latency.png`` and ``profile_model.txt``, ``profile_observer.txt``, with the command,
@@ -26,7 +34,11 @@ import argparse
 import cProfile
 import io
 import pstats
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -37,6 +49,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from observer.car.observe import car_measurements, observe_car
 from observer.car.simulate import car_observer, simulate_model, simulate_observer
 from studies.cli import positive_float, positive_int, run_main
 from studies.outputs import check_output_folder, study_output
@@ -64,8 +77,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--profile-t-end", type=positive_float, default=2.0, help="horizon of the profiles, s")
     ap.add_argument("--formulation-t-end", type=positive_float, default=1.0,
                     help="horizon of the n_i against 2 n_i observer comparison, s")
-    ap.add_argument("--latency-t-end", type=positive_float, default=5.0,
-                    help="horizon of the per-update latency measurement, s")
+    ap.add_argument("--observer-t-end", type=positive_float, default=None,
+                    help="horizon of the observers' runs (CPU time and latency), s (default: the whole run)")
+    ap.add_argument("--seed", type=int, default=20261215, help="seed of the esc set's sensor noise")
+    ap.add_argument("--no-startup", action="store_true", help="skip the start-up measurement")
     return ap.parse_args(argv)
 
 
@@ -82,50 +97,120 @@ def _profile(run) -> str:
     return out.getvalue()
 
 
-def update_latencies(params, maneuver, measurements: VehicleRun) -> dict:
-    """Wall-clock time of each ``update(t, y)``, one sample at a time (the online use).
-
-    Returns the latencies (s), which updates refreshed the linearization, and their
-    statistics against the deadline ``dt``.
-    """
-    steps = len(measurements.time) - 1
-    latency, refreshed = np.empty(steps), np.zeros(steps, dtype=bool)
-    with threadpool_limits(limits=1, user_api="blas"):
-        _, obs = car_observer(params, maneuver, measurements.dt, float(measurements.time[0]))
-        for k in range(steps):
-            before = obs.counters["tangent_evaluations"]
-            start = time.perf_counter()
-            obs.update(float(measurements.time[k + 1]), measurements.channels[k + 1])
-            latency[k] = time.perf_counter() - start
-            refreshed[k] = obs.counters["tangent_evaluations"] > before
-    dt = measurements.dt
-    return {
-        "latency_s": latency, "refreshed": refreshed,
-        "stats": {
-            "updates": steps, "dt_s": dt,
-            "median_s": float(np.median(latency)), "p90_s": float(np.percentile(latency, 90)),
-            "p99_s": float(np.percentile(latency, 99)), "max_s": float(latency.max()),
-            "mean_s": float(latency.mean()), "fraction_over_dt": float(np.mean(latency > dt)),
+def latency_stats(latency: np.ndarray, refreshed: np.ndarray | None, dt: float) -> dict:
+    """Median, percentiles, maximum and the share over the deadline ``dt`` of per-update
+    latencies (s); with ``refreshed``, the same for the updates that refreshed the linearization."""
+    out = {
+        "updates": int(latency.size), "dt_s": dt,
+        "median_s": float(np.median(latency)), "p90_s": float(np.percentile(latency, 90)),
+        "p99_s": float(np.percentile(latency, 99)), "max_s": float(latency.max()),
+        "mean_s": float(latency.mean()), "fraction_over_dt": float(np.mean(latency > dt)),
+    }
+    if refreshed is not None:
+        out.update({
             "refreshing_updates": int(refreshed.sum()),
             "median_refreshing_s": float(np.median(latency[refreshed])) if refreshed.any() else None,
             "median_other_s": float(np.median(latency[~refreshed])),
             "share_of_time_in_refreshing_updates": float(latency[refreshed].sum() / latency.sum()),
-        },
-    }
+        })
+    return out
 
 
-def _latency_figure(latency: dict, path: Path) -> None:
-    lat, refreshed, dt = 1e3 * latency["latency_s"], latency["refreshed"], latency["stats"]["dt_s"]
-    fig, ax = plt.subplots(figsize=(7, 4))
-    bins = np.geomspace(max(lat.min(), 1e-3), lat.max() * 1.01, 60)
-    ax.hist([lat[~refreshed], lat[refreshed]], bins=bins, stacked=True,
-            label=["updates", "updates that refresh the linearization (A, Eq. 9)"])
-    ax.axvline(1e3 * dt, color="k", ls="--", label=f"deadline dt = {1e3 * dt:g} ms")
-    ax.set_xscale("log")
-    ax.set_xlabel("wall-clock time of one update(t, y) (ms)")
-    ax.set_ylabel("updates")
-    ax.set_title(f"observer, one sample at a time ({latency['stats']['updates']} updates, shared machine)")
-    ax.legend(fontsize=8)
+def paper_observer_run(params, maneuver, measurements: VehicleRun) -> dict:
+    """The paper's observer fed one sample at a time (the online use): each update's CPU and
+    wall-clock time, which updates refreshed the linearization, and the Newton iterations."""
+    steps = len(measurements.time) - 1
+    latency, cpu, refreshed = np.empty(steps), np.empty(steps), np.zeros(steps, dtype=bool)
+    with threadpool_limits(limits=1, user_api="blas"):
+        _, obs = car_observer(params, maneuver, measurements.dt, float(measurements.time[0]))
+        for k in range(steps):
+            before = obs.counters["tangent_evaluations"]
+            start, start_cpu = time.perf_counter(), time.process_time()
+            obs.update(float(measurements.time[k + 1]), measurements.channels[k + 1])
+            latency[k], cpu[k] = time.perf_counter() - start, time.process_time() - start_cpu
+            refreshed[k] = obs.counters["tangent_evaluations"] > before
+    return {"latency_s": latency, "refreshed": refreshed, "cpu_time_s": float(cpu.sum()),
+            "newton_iterations": obs.counters["newton_iterations"],
+            "stats": latency_stats(latency, refreshed, measurements.dt)}
+
+
+def esc_observer_run(params, maneuver, truth: VehicleRun, seed: int) -> dict:
+    """The observer with the ``esc`` sensor set on measured data (noise, bias, quantization
+    drawn from ``seed``; the inputs from the steering sensor and the engine map), as in
+    ``studies.sensor_sets``; CPU time of the updates and each update's latency."""
+    from studies.sensor_sets_runs import OBSERVER_OPTIONS
+
+    meas = car_measurements(params, truth, ("accelerometer", "gyro", "wheel_speed"), np.random.default_rng(seed))
+    run = observe_car(params, maneuver, truth, "esc", meas, std_every=10**9, **OBSERVER_OPTIONS["esc"])
+    latency = run.update_wall_time_s[1:]
+    return {"latency_s": latency, "cpu_time_s": run.cpu_time_s, "newton_iterations": run.counters["newton_iterations"],
+            "stats": latency_stats(latency, None, truth.dt)}
+
+
+#: what the start-up measurement runs in a fresh process: build the car, 20 model steps, 20 observer updates
+_STARTUP_SCRIPT = """
+import time, numpy as np
+t0 = time.perf_counter()
+from observer.car.model import build_car
+from observer.car.inputs import maneuver_inputs
+from observer.car.simulate import car_observer, model_static_state
+from observer.integrator import TrapezoidalIntegrator
+from vehicle.maneuver import load_maneuver
+from vehicle.parameters import load_parameters
+compiled = {compiled}
+params, maneuver = load_parameters(), load_maneuver()
+car = build_car(params, compiled=compiled)
+car.inputs.set(maneuver_inputs(maneuver, 0.0))
+z = model_static_state(car)
+integ = TrapezoidalIntegrator(car.kinematics, z, np.zeros(z.size), 1e-3)
+for k in range(1, 21):
+    car.inputs.set(maneuver_inputs(maneuver, k * 1e-3))
+    integ.step()
+_, obs = car_observer(params, maneuver, 1e-3, compiled=compiled)
+for k in range(1, 21):
+    obs.update(k * 1e-3, integ.z)
+print(time.perf_counter() - t0)
+"""
+
+
+def startup_times() -> dict:
+    """Wall-clock time of :data:`_STARTUP_SCRIPT` in fresh processes: the compiled path with an
+    empty numba cache (cold), again with the cache it left (warm), and the reference path."""
+    def run(compiled: bool, cache: str) -> float:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        out = subprocess.run([sys.executable, "-c", _STARTUP_SCRIPT.format(compiled=compiled)], env=env,
+                             capture_output=True, text=True, check=True, cwd=Path(__file__).resolve().parents[1])
+        return float(out.stdout.strip().splitlines()[-1])
+
+    with tempfile.TemporaryDirectory(prefix="benchmark-numba-cache-") as cache:
+        cold = run(True, cache)
+        warm = run(True, cache)
+    with tempfile.TemporaryDirectory(prefix="benchmark-numba-cache-") as cache:
+        reference = run(False, cache)
+    return {"cold_s": cold, "warm_s": warm, "reference_path_s": reference,
+            "what": "fresh process: imports, build the car, its static equilibrium, 20 model steps, "
+                    "the observer's set-up and 20 updates"}
+
+
+def _latency_figure(paper: dict, esc: dict, dt: float, path: Path) -> None:
+    """Histograms of the per-update latencies of both observers over the whole run."""
+    fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    every = np.concatenate([paper["latency_s"], esc["latency_s"]]) * 1e3
+    bins = np.geomspace(max(every.min(), 1e-3), every.max() * 1.01, 70)
+    lat, refreshed = 1e3 * paper["latency_s"], paper["refreshed"]
+    axes[0].hist([lat[~refreshed], lat[refreshed]], bins=bins, stacked=True,
+                 label=["updates", "updates that refresh the linearization (A, Eq. 9)"])
+    axes[0].set_title(f"paper's 14 sensors: {lat.size} updates", fontsize=9)
+    axes[1].hist(1e3 * esc["latency_s"], bins=bins, label="updates")
+    axes[1].set_title(f"esc set: {esc['latency_s'].size} updates", fontsize=9)
+    for ax in axes:
+        ax.axvline(1e3 * dt, color="k", ls="--", label=f"deadline dt = {1e3 * dt:g} ms")
+        ax.axvline(0.5e3 * dt, color="r", ls=":", label="p99 target (0.5 ms)")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_ylabel("updates")
+        ax.legend(fontsize=7)
+    axes[1].set_xlabel("wall-clock time of one update(t, y, u) (ms, shared machine)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -139,22 +224,32 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     params = load_parameters(args.params)
     maneuver = load_maneuver(args.maneuver)
     model_params = params.with_extra_chassis_mass(MODEL_EXTRA_MASS_KG)
-    if not (np.isfinite(args.latency_t_end) and args.latency_t_end >= 10 * args.dt):
-        raise ValueError(f"--latency-t-end = {args.latency_t_end!r} s must cover at least 10 steps")
-    rows, formulations, latencies = [], [], []
+    if args.observer_t_end is not None and not (np.isfinite(args.observer_t_end) and args.observer_t_end >= 10 * args.dt):
+        raise ValueError(f"--observer-t-end = {args.observer_t_end!r} s must cover at least 10 steps")
+    rows, formulations, latencies, esc_rows = [], [], [], []
     for k in range(args.repeats):
         proto = Prototype(params, maneuver, args.dt).simulate(args.t_end)
         model = simulate_model(params, maneuver, args.dt, args.t_end, z0=proto.channels[0])
-        observer, _ = simulate_observer(model_params, maneuver, proto)
+        observed = proto if args.observer_t_end is None else proto.until(args.observer_t_end)
+        observer = paper_observer_run(model_params, maneuver, observed)
+        esc = esc_observer_run(model_params, maneuver, observed, args.seed)
+        # per simulated second, so that a shorter observer horizon compares too
+        proto_rate = proto.cpu_time_s / float(proto.time[-1] - proto.time[0])
+        obs_t = float(observed.time[-1] - observed.time[0])
         rows.append({
             "prototype_cpu_time_s": proto.cpu_time_s, "model_cpu_time_s": model.cpu_time_s,
-            "observer_cpu_time_s": observer.cpu_time_s,
+            "observer_cpu_time_s": observer["cpu_time_s"],
             "prototype_newton_iterations": proto.newton_iterations, "model_newton_iterations": model.newton_iterations,
-            "observer_newton_iterations": observer.newton_iterations,
+            "observer_newton_iterations": observer["newton_iterations"],
             "ratio_model_to_prototype": model.cpu_time_s / proto.cpu_time_s,
-            "ratio_observer_to_model": observer.cpu_time_s / model.cpu_time_s, "steps": model.steps,
-            "simulated_time_s": float(model.time[-1]),
+            "ratio_observer_to_model": observer["cpu_time_s"] / obs_t / (model.cpu_time_s / float(model.time[-1])),
+            "ratio_observer_to_prototype": observer["cpu_time_s"] / obs_t / proto_rate, "steps": model.steps,
+            "simulated_time_s": float(model.time[-1]), "observer_simulated_time_s": obs_t,
         })
+        esc_latency = esc
+        esc_rows.append({"observer_cpu_time_s": esc["cpu_time_s"], "observer_newton_iterations": esc["newton_iterations"],
+                         "ratio_observer_to_prototype": esc["cpu_time_s"] / obs_t / proto_rate,
+                         "latency": esc["stats"]})
         short = proto.until(args.formulation_t_end)
         n_i, _ = simulate_observer(model_params, maneuver, short, formulation="n_i")
         two, _ = simulate_observer(model_params, maneuver, short, formulation="2n_i")
@@ -164,14 +259,18 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
             "ratio_two_n_i_to_n_i": two.cpu_time_s / n_i.cpu_time_s,
             "max_estimate_difference": float(np.abs(two.channels - n_i.channels).max()),
         })
-        latencies.append(update_latencies(model_params, maneuver, proto.until(args.latency_t_end)))
+        latencies.append(observer)
         print(f"run {k + 1}: prototype {proto.cpu_time_s:.2f} s, model {model.cpu_time_s:.2f} s, "
-              f"observer {observer.cpu_time_s:.2f} s; 2n_i/n_i {formulations[-1]['ratio_two_n_i_to_n_i']:.2f}",
-              flush=True)
+              f"observer {observer['cpu_time_s']:.2f} s, esc observer {esc['cpu_time_s']:.2f} s; "
+              f"2n_i/n_i {formulations[-1]['ratio_two_n_i_to_n_i']:.2f}", flush=True)
+    startup = None if args.no_startup else startup_times()
     med = {key: statistics.median(r[key] for r in rows) for key in rows[0]}
     fmed = {key: statistics.median(r[key] for r in formulations) for key in formulations[0]}
     lmed = {key: statistics.median(x["stats"][key] for x in latencies)
             for key in latencies[0]["stats"] if latencies[0]["stats"][key] is not None}
+    obs_t = rows[0]["observer_simulated_time_s"]
+    emed = {key: statistics.median(r[key] for r in esc_rows) for key in esc_rows[0] if key != "latency"}
+    elmed = {key: statistics.median(r["latency"][key] for r in esc_rows) for key in esc_rows[0]["latency"]}
     steps, sim_t = rows[0]["steps"], rows[0]["simulated_time_s"]
     summary = {
         "provenance": prov,
@@ -180,44 +279,69 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         "runs": rows,
         "median": med,
         "formulations": {"t_end_s": args.formulation_t_end, "runs": formulations, "median": fmed},
-        "latency": {"t_end_s": args.latency_t_end, "runs": [x["stats"] for x in latencies], "median": lmed},
+        "latency": {"t_end_s": obs_t, "runs": [x["stats"] for x in latencies], "median": lmed},
+        "esc": {"sensor_set": "esc", "seed": args.seed, "runs": esc_rows, "median": emed,
+                "latency": {"t_end_s": obs_t, "median": elmed},
+                "real_time_factor": emed["observer_cpu_time_s"] / obs_t},
+        "startup": startup,
         "real_time_factor": {"prototype": med["prototype_cpu_time_s"] / sim_t, "model": med["model_cpu_time_s"] / sim_t,
-                             "observer": med["observer_cpu_time_s"] / sim_t},
+                             "observer": med["observer_cpu_time_s"] / obs_t},
+        "targets": {"observer_cpu_per_simulated_time": 0.1, "model_cpu_per_simulated_time": 0.05,
+                    "latency_p99_s": 5e-4, "latency_max_s": 1e-3, "newton_iterations_per_step": 1.5},
         "newton_iterations_per_step": {
             "prototype": med["prototype_newton_iterations"] / steps, "model": med["model_newton_iterations"] / steps,
-            "observer": med["observer_newton_iterations"] / steps,
+            "observer": med["observer_newton_iterations"] / round(obs_t / args.dt),
+            "esc_observer": emed["observer_newton_iterations"] / round(obs_t / args.dt),
             "paper_model": 22935 / 22900, "paper_observer": 113817 / 22900,
         },
     }
-    table = "\n".join([
+    def row(name: str, cpu: float, iterations: float, horizon: float) -> str:
+        return (f"| {name} | {cpu:.2f} | {iterations:.0f} | {iterations / round(horizon / args.dt):.2f} | "
+                f"{cpu / horizon:.3f} |")
+
+    def latency_line(name: str, lat: dict) -> str:
+        return (f"| {name} | {1e3 * lat['median_s']:.3f} | {1e3 * lat['p90_s']:.3f} | {1e3 * lat['p99_s']:.3f} | "
+                f"{1e3 * lat['max_s']:.2f} | {100 * lat['fraction_over_dt']:.2f} % |")
+
+    table_lines = [
         f"| run | CPU time (s), median of {args.repeats} | Newton iterations | per step | CPU / simulated time |",
         "|---|---|---|---|---|",
-        f"| prototype (Exudyn) | {med['prototype_cpu_time_s']:.2f} | {med['prototype_newton_iterations']:.0f} | "
-        f"{med['prototype_newton_iterations'] / steps:.2f} | {med['prototype_cpu_time_s'] / sim_t:.2f} |",
-        f"| model (in-house) | {med['model_cpu_time_s']:.2f} | {med['model_newton_iterations']:.0f} | "
-        f"{med['model_newton_iterations'] / steps:.2f} | {med['model_cpu_time_s'] / sim_t:.2f} |",
-        f"| observer (in-house, EKF) | {med['observer_cpu_time_s']:.2f} | {med['observer_newton_iterations']:.0f} | "
-        f"{med['observer_newton_iterations'] / steps:.2f} | {med['observer_cpu_time_s'] / sim_t:.2f} |",
+        row("prototype (Exudyn)", med["prototype_cpu_time_s"], med["prototype_newton_iterations"], sim_t),
+        row("model (in-house, compiled)", med["model_cpu_time_s"], med["model_newton_iterations"], sim_t),
+        row("observer, paper's 14 sensors", med["observer_cpu_time_s"], med["observer_newton_iterations"], obs_t),
+        row("observer, esc set", emed["observer_cpu_time_s"], emed["observer_newton_iterations"], obs_t),
         "| paper's model | 48.06 | 22935 | 1.00 | 2.10 |",
         "| paper's observer | 228.37 | 113817 | 4.97 | 9.97 |",
         "",
-        f"Medians of the ratios of runs made side by side: model/prototype {med['ratio_model_to_prototype']:.2f}, "
-        f"observer/model {med['ratio_observer_to_model']:.2f} (paper: 4.75).",
+        f"Medians of the ratios of runs made side by side (per simulated second): model/prototype "
+        f"{med['ratio_model_to_prototype']:.3f}, observer/prototype {med['ratio_observer_to_prototype']:.3f}, "
+        f"esc observer/prototype {emed['ratio_observer_to_prototype']:.3f}, observer/model "
+        f"{med['ratio_observer_to_model']:.2f} (paper: 4.75).",
+        "",
+        f"Online latency, one sample at a time over {obs_t:g} s (wall clock, ms, medians of {args.repeats} runs; "
+        f"deadline dt = {1e3 * args.dt:g} ms):",
+        "",
+        "| observer | median | 90 % | 99 % | max | updates over dt |",
+        "|---|---|---|---|---|---|",
+        latency_line("paper's 14 sensors", lmed),
+        latency_line("esc set", elmed),
+        "",
+        f"Paper observer: the {lmed['refreshing_updates']:.0f} updates that refresh the linearization take "
+        f"{1e3 * lmed.get('median_refreshing_s', float('nan')):.2f} ms (others {1e3 * lmed['median_other_s']:.3f} ms), "
+        f"{100 * lmed['share_of_time_in_refreshing_updates']:.0f} % of the time.",
         "",
         f"Observer formulations over the first {args.formulation_t_end:g} s: 2 n_i / n_i CPU time "
         f"{fmed['ratio_two_n_i_to_n_i']:.2f} (median), Newton iterations {fmed['two_n_i_newton_iterations']:.0f} "
         f"against {fmed['n_i_newton_iterations']:.0f}, largest estimate difference "
         f"{fmed['max_estimate_difference']:.1e}.",
         "",
-        f"Online latency, one sample at a time over the first {args.latency_t_end:g} s (wall clock, medians of "
-        f"{args.repeats} runs): median {1e3 * lmed['median_s']:.2f} ms, 90 % {1e3 * lmed['p90_s']:.2f} ms, "
-        f"99 % {1e3 * lmed['p99_s']:.2f} ms, max {1e3 * lmed['max_s']:.2f} ms against dt = {1e3 * args.dt:g} ms; "
-        f"{100 * lmed['fraction_over_dt']:.1f} % of the updates miss it. The {lmed['refreshing_updates']:.0f} "
-        f"updates that refresh the linearization take {1e3 * lmed.get('median_refreshing_s', float('nan')):.2f} ms "
-        f"(others {1e3 * lmed['median_other_s']:.2f} ms), "
-        f"{100 * lmed['share_of_time_in_refreshing_updates']:.0f} % of the time.",
-        "",
-    ])
+    ]
+    if startup is not None:
+        table_lines += [
+            f"Start-up ({startup['what']}): {startup['cold_s']:.1f} s with an empty compilation cache, "
+            f"{startup['warm_s']:.1f} s with the cache, {startup['reference_path_s']:.1f} s on the numpy "
+            "reference path.", ""]
+    table = "\n".join(table_lines)
     profile_model = _profile(lambda: simulate_model(params, maneuver, args.dt, args.profile_t_end))
     short = Prototype(params, maneuver, args.dt).simulate(args.profile_t_end)
     profile_observer = _profile(lambda: simulate_observer(model_params, maneuver, short))
@@ -227,7 +351,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
                                       f"{summary['provenance']['git_revision']} -->\n" + table)
         (tmp / "profile_model.txt").write_text(profile_model)
         (tmp / "profile_observer.txt").write_text(profile_observer)
-        _latency_figure(latencies[-1], tmp / "latency.png")
+        _latency_figure(latencies[-1], esc_latency, args.dt, tmp / "latency.png")
     print(table)
     return summary
 

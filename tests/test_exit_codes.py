@@ -44,7 +44,7 @@ BAD_OPTIONS = [
     ("passat_observer", ["--dt", "nan"], "--dt"),
     ("passat_observer", ["--t-end", "inf"], "--t-end"),
     ("benchmark", ["--repeats", "0"], "--repeats"),
-    ("benchmark", ["--latency-t-end", "-5"], "--latency-t-end"),
+    ("benchmark", ["--observer-t-end", "-5"], "--observer-t-end"),
     ("covariance_sweep", ["--scales", "1", "0"], "--scales"),
     ("covariance_sweep", ["--seed", "-1"], "--seed"),
     ("filter_comparison", ["--alpha", "0"], "--alpha"),

@@ -35,6 +35,7 @@ from observer.natural.coordinates import Linear3, block
 from observer.car.inputs import InputSample, InputSignals
 from observer.car.tire_force import WheelTire
 from observer.natural.forces import AxleTorque, CoordinateDifferenceSpring, PointSpringDamper
+from observer.natural.compiled.kinematics import compiled_kinematics
 from observer.natural.matrix_r import MatrixR
 from observer.natural.multibody import MultibodySystem
 from vehicle.corner_kinematics import spring_points
@@ -109,8 +110,13 @@ def _mirrored(data: RigidBodyData) -> RigidBodyData:
     return RigidBodyData(data.mass_kg, mirror(data.com_m), tuple(map(tuple, m @ np.asarray(data.inertia_kg_m2) @ m)))
 
 
-def build_car(params: VehicleParameters) -> CarModel:
-    """Assemble the car; coordinates start at the design configuration, inputs at zero at t = 0."""
+def build_car(params: VehicleParameters, compiled: bool = True) -> CarModel:
+    """Assemble the car; coordinates start at the design configuration, inputs at zero at t = 0.
+
+    ``compiled``: the kinematics and dynamics run on the compiled kernels
+    (:mod:`observer.natural.compiled`; equal to the numpy reference to rounding), or on the
+    numpy reference (``False``).
+    """
     inputs = InputSignals(InputSample(0.0, 0.0, 0.0, 0.0, 0.0))
     offset = np.array([0.0, 0.0, params.ride_height_m])
     system = MultibodySystem(gravity=(0.0, 0.0, -params.gravity_m_per_s2))
@@ -231,7 +237,10 @@ def build_car(params: VehicleParameters) -> CarModel:
         index("chassis.v1.y"), index("chassis.v1.z"), index("chassis.v2.z"),
         *(distance_index[c] for c in CORNERS), *(angle_index[c] for c in CORNERS),
     )
-    return CarModel(params, system, MatrixR(system, independent), chassis, rack, tuple(corners), offset, inputs)
+    kinematics = MatrixR(system, independent)
+    if compiled:
+        kinematics = compiled_kinematics(kinematics)
+    return CarModel(params, system, kinematics, chassis, rack, tuple(corners), offset, inputs)
 
 
 def _spring_points(data, left: bool) -> tuple[np.ndarray, np.ndarray]:

@@ -107,8 +107,11 @@ def simulate_model(
     t_end: float | None = None,
     z0: np.ndarray | None = None,
     acceleration_tol: float = DEFAULT_ACCELERATION_TOL,
+    compiled: bool = True,
 ) -> VehicleRun:
     """The in-house model from rest (its static equilibrium, or ``z0``) over the maneuver.
+
+    ``compiled``: on the compiled kernels (default) or the numpy reference (:func:`build_car`).
 
     Raises
     ------
@@ -121,25 +124,28 @@ def simulate_model(
     if not (np.isfinite(t_end) and t_end >= dt):
         raise ValueError(f"t_end = {t_end!r} s must be at least one step ({dt} s)")
     maneuver.check_rack_travel(params.rack.travel_m)
-    car = build_car(params)
+    car = build_car(params, compiled=compiled)
     z_start = model_static_state(car) if z0 is None else np.asarray(z0, dtype=float)
     steps = int(round(t_end / dt))
     car.inputs.set(maneuver_inputs(maneuver, 0.0))
     # the model's matrices are small (95 x 95): multithreaded BLAS only adds overhead
     # (measured: 3x the CPU time with two OpenBLAS threads on two cores)
+    # timed: the model's start and its steps with their inputs, not the recording of the run
     with threadpool_limits(limits=1, user_api="blas"):
         cpu0, wall0 = time.process_time(), time.perf_counter()
         integ = TrapezoidalIntegrator(car.kinematics, z_start, np.zeros(car.kinematics.n_independent), dt, acceleration_tol=acceleration_tol)
+        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         rec = _Recorder(car, steps)
         rec.record(integ.state, integ.z, integ.zdd)
         try:
             for k in range(1, steps + 1):
+                cpu0, wall0 = time.process_time(), time.perf_counter()
                 car.inputs.set(maneuver_inputs(maneuver, k * dt))
                 integ.step()
+                cpu, wall = cpu + time.process_time() - cpu0, wall + time.perf_counter() - wall0
                 rec.record(integ.state, integ.z, integ.zdd)
         except (NewtonError, PositionProblemError, np.linalg.LinAlgError, InputError) as exc:
             raise SimulationError(f"in-house model failed: {exc}") from exc
-        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     return rec.run(maneuver, dt, cpu, wall, integ.counters["newton_iterations"],
                    integ.counters["tangent_evaluations"])
 
@@ -178,7 +184,8 @@ def car_inputs_setter(car: CarModel, maneuver: Maneuver | None):
 def car_observer(params: VehicleParameters, maneuver: Maneuver | None, dt: float, t0: float = 0.0,
                  covariances=None, z0: np.ndarray | None = None, formulation: str = "n_i",
                  w0: np.ndarray | None = None, sensors: tuple[str, ...] = ("paper",), gnss: str = "rtk",
-                 u0: InputSample | None = None, estimate_bias: tuple[str, ...] = (), **options):
+                 u0: InputSample | None = None, estimate_bias: tuple[str, ...] = (), compiled: bool = True,
+                 **options):
     """The car's EKF observer, ready for ``update(t, y, u)`` (the online entry point).
 
     The model of ``params`` (the +100 kg car for the paper's study) at rest in its own
@@ -195,6 +202,9 @@ def car_observer(params: VehicleParameters, maneuver: Maneuver | None, dt: float
     the observer estimates (:func:`observer.car.sensors.bias_states`; with
     ``measurement="discrete"``).
 
+    ``compiled``: the model on the compiled kernels (default) or the numpy reference
+    (:func:`~observer.car.model.build_car`).
+
     ``formulation``: ``"n_i"`` (Eq. 19, :class:`~observer.filters.ekf.EKFObserver`) or ``"2n_i"``
     (:class:`~observer.filters.ekf.TwoSizeObserver`); ``options`` go to it (``gate``,
     ``acceleration_tol``, ...). Returns ``(car, observer)``; each update runs with one BLAS
@@ -207,7 +217,7 @@ def car_observer(params: VehicleParameters, maneuver: Maneuver | None, dt: float
     if formulation not in observers:
         raise ValueError(f"formulation = {formulation!r}: use one of {OBSERVER_FORMULATIONS}")
     cov = covariances or ObserverCovariances(dt=dt)
-    car = build_car(params)
+    car = build_car(params, compiled=compiled)
     table = car_sensors(car, gnss, paper_std=np.asarray(cov.sensor_std) * np.sqrt(cov.xi_scale),
                         estimated_bias=estimate_bias)
     if estimate_bias:
@@ -255,16 +265,17 @@ def simulate_observer(
         # as for the model: building the car and its static equilibrium is not timed
         car, obs = car_observer(params, maneuver, measurements.dt, float(measurements.time[0]), covariances, z0,
                                 formulation, w0, **options)
-        cpu0, wall0 = time.process_time(), time.perf_counter()
         rec = _Recorder(car, steps)
         rec.record(obs.state, obs.z, obs.dw)
+        cpu = wall = 0.0      # timed: the updates, not the recording of the run
         try:
             for k in range(1, steps + 1):
+                cpu0, wall0 = time.process_time(), time.perf_counter()
                 obs.update(float(measurements.time[k]), measurements.channels[k])
+                cpu, wall = cpu + time.process_time() - cpu0, wall + time.perf_counter() - wall0
                 rec.record(obs.state, obs.z, obs.dw)
         except (NewtonError, PositionProblemError, np.linalg.LinAlgError, InputError) as exc:
             raise SimulationError(f"observer failed: {exc}") from exc
-        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     run = rec.run(maneuver, measurements.dt, cpu, wall, obs.counters["newton_iterations"],
                   obs.counters["tangent_evaluations"])
     return run, dict(obs.counters)

@@ -50,6 +50,19 @@ class WheelTire:
         return [TireBatch([t for t in tires if t.tire is data])
                 for data in {id(t.tire): t.tire for t in tires}.values()]
 
+    @classmethod
+    def compiled(cls, tires: Sequence[WheelTire]) -> list:
+        """One compiled group (:func:`observer.car.tire_kernel.tire_kernel`) per distinct set of tire data."""
+        from observer.car.tire_kernel import TIRE_FIELDS, tire_kernel
+        from observer.natural.compiled.force_kernels import CompiledForce
+        groups = []
+        for data in {id(t.tire): t.tire for t in tires}.values():
+            wheels = [t for t in tires if t.tire is data]
+            idata = [0, len(wheels), *(i for t in wheels for i in (t.wheel.origin, t.spin_axis_block, *t.wheel.axes))]
+            groups.append(CompiledForce(tire_kernel, np.array([float(getattr(data, f)) for f in TIRE_FIELDS]),
+                                        np.array(idata, dtype=np.int64)))
+        return groups
+
     def evaluate(self, q: np.ndarray, qd: np.ndarray):
         o, e = self.wheel.origin, self.spin_axis_block
         omega = self.wheel.angular_velocity(q, qd)

@@ -112,21 +112,16 @@ class _Prior(NamedTuple):
     p_minus: np.ndarray      # F P F^T + Q_d
 
 
-def _spectral_radius(m: np.ndarray) -> float:
-    """``max |eig(m)|``, bounded first by the largest row sum."""
+def _spectral_radius(m: np.ndarray, limit: float = 0.0) -> float:
+    """``max |eig(m)|``, or its largest-row-sum bound where that bound is within ``limit``.
+
+    Callers compare the radius with ``limit`` only: a bound within it decides as the
+    radius would, and costs no eigenvalue problem (0.1 ms at 14 x 14).
+    """
     bound = float(np.max(np.sum(np.abs(m), axis=1))) if m.size else 0.0
-    if bound == 0.0:
-        return 0.0
+    if bound <= limit or bound == 0.0:
+        return bound
     return min(bound, float(np.max(np.abs(np.linalg.eigvals(m)))))
-
-
-def _largest_eigenvalue(ck: np.ndarray) -> float:
-    """Spectral radius of ``C K`` (the nonzero eigenvalues of ``K C``), real and non-negative
-    as those of ``C P C^T Xi^{-1}``; the row-sum bound first, which is enough in the usual case."""
-    bound = float(np.max(np.sum(np.abs(ck), axis=1))) if ck.size else 0.0
-    if bound == 0.0:
-        return 0.0
-    return min(bound, float(np.max(np.abs(np.linalg.eigvals(ck)))))
 
 
 @dataclass
@@ -513,10 +508,12 @@ class EKFObserver:
             p_new = riccati_step(self.p, blocks.a, c, self.theta, xi / scale, self.dt, blocks.transition)
             gain = kalman_gain(p_new, c, xi / scale)
             excess = max(
-                self.dt * _largest_eigenvalue(c @ gain) / self.max_gain_step,
+                # C K has the nonzero eigenvalues of K C, real and non-negative as those of C P C^T Xi^-1
+                self.dt * _spectral_radius(c @ gain, self.max_gain_step / self.dt) / self.max_gain_step,
                 np.max(np.abs(gain[lay.z] @ delta)) / self.max_correction_rate,
                 np.max(np.abs(gain[lay.w] @ delta)) / self.max_correction_acceleration,
-                0.0 if meas.c2 is None else _spectral_radius(gain[lay.z] @ meas.c2) / self.max_velocity_coupling,
+                0.0 if meas.c2 is None else
+                _spectral_radius(gain[lay.z] @ meas.c2, self.max_velocity_coupling) / self.max_velocity_coupling,
             )
             if excess <= 1.0 + 1e-6 or attempt == 3:   # the scale returned is the one P and K used
                 break

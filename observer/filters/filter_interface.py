@@ -63,7 +63,13 @@ class InnovationGate:
     @property
     def sigmas(self) -> float:
         """The gate as a bound on ``|nu_i| / sqrt(S_ii)``."""
-        return float(np.sqrt(chi2.isf(self.false_alarm, 1)))
+        return _gate_sigmas(self.false_alarm)
+
+
+@cache
+def _gate_sigmas(false_alarm: float) -> float:
+    """``sqrt`` of the chi-square (1 dof) quantile of ``1 - false_alarm`` (scipy takes 0.1 ms: once)."""
+    return float(np.sqrt(chi2.isf(false_alarm, 1)))
 
 
 @dataclass(frozen=True)

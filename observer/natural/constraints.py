@@ -38,6 +38,11 @@ class QuadraticConstraints:
     _c: list[float] = field(default_factory=list)
     _drivers: dict[int, TimeFunction] = field(default_factory=dict)
     _built: bool = False
+    # the same equations in factored form, for the compiled path: Phi_k = sum factor a.b
+    # + sum 1/2 v q_i q_j (scalar terms) + offset_k - f_k(t)
+    _dots: list[tuple[int, Linear3, Linear3, float]] = field(default_factory=list)
+    _scalar: list[tuple[int, int, int, float]] = field(default_factory=list)
+    _offsets: list[tuple[int, float]] = field(default_factory=list)
 
     # ------------------------------------------------------------------ building
     def _new_row(self, label: str) -> int:
@@ -47,20 +52,23 @@ class QuadraticConstraints:
         self._c.append(0.0)
         return len(self.labels) - 1
 
-    def _add_qq(self, row: int, i: int, j: int, coef: float) -> None:
-        """Add ``coef q_i q_j`` to equation ``row`` (H symmetric, 1/2 q^T H q)."""
-        if i == j:
-            self._h.append((row, i, i, 2.0 * coef))
-        else:
-            self._h.append((row, i, j, coef))
-            self._h.append((row, j, i, coef))
+    def _add_qq(self, row: int, i: int, j: int, coef: float, scalar: bool = True) -> None:
+        """Add ``coef q_i q_j`` to equation ``row`` (H symmetric, 1/2 q^T H q).
+
+        ``scalar``: a term of its own (recorded in ``_scalar``), not part of a dot product.
+        """
+        terms = [(row, i, i, 2.0 * coef)] if i == j else [(row, i, j, coef), (row, j, i, coef)]
+        self._h += terms
+        if scalar:
+            self._scalar += terms
 
     def _add_dot(self, row: int, a: Linear3, b: Linear3, factor: float = 1.0) -> None:
         """Add ``factor * a . b`` to equation ``row``."""
+        self._dots.append((row, a, b, factor))
         for ca, sa in a.terms:
             for cb, sb in b.terms:
                 for k in range(3):
-                    self._add_qq(row, sa + k, sb + k, factor * ca * cb)
+                    self._add_qq(row, sa + k, sb + k, factor * ca * cb, scalar=False)
             for k in range(3):
                 if b.const[k] != 0.0:
                     self._b.append((row, sa + k, factor * ca * b.const[k]))
@@ -75,6 +83,7 @@ class QuadraticConstraints:
         row = self._new_row(label)
         self._add_dot(row, a, b)
         self._c[row] -= value
+        self._offsets.append((row, -float(value)))
         return row
 
     def distance(self, label: str, a: Linear3, b: Linear3, length: float) -> int:

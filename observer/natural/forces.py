@@ -43,6 +43,17 @@ class PointSpringDamper:
         from observer.natural.force_batches import SpringDamperBatch
         return [SpringDamperBatch(springs, n)]
 
+    @classmethod
+    def compiled(cls, springs: Sequence[PointSpringDamper]) -> list:
+        """The springs for the compiled path (:func:`~observer.natural.compiled.force_kernels.spring_damper_kernel`)."""
+        from observer.natural.compiled.force_kernels import CompiledForce, spring_damper_kernel
+        idata, fdata = [0, len(springs)], []
+        for s in springs:
+            d = s.a - s.b
+            idata += [len(d.terms), *(start for _, start in d.terms)]
+            fdata += [s.stiffness, s.damping, s.preload, s.length0, *d.const, *(coef for coef, _ in d.terms)]
+        return [CompiledForce(spring_damper_kernel, np.array(fdata, dtype=float), np.array(idata, dtype=np.int64))]
+
     def length(self, q: np.ndarray) -> float:
         return float(np.linalg.norm(self.a.value(q) - self.b.value(q)))
 
@@ -68,6 +79,14 @@ class CoordinateDifferenceSpring:
     right: int
     stiffness: float
 
+    @classmethod
+    def compiled(cls, springs: Sequence[CoordinateDifferenceSpring]) -> list:
+        """The springs for the compiled path (:func:`~observer.natural.compiled.force_kernels.coordinate_difference_kernel`)."""
+        from observer.natural.compiled.force_kernels import CompiledForce, coordinate_difference_kernel
+        idata = [0, len(springs), *(i for s in springs for i in (s.left, s.right))]
+        return [CompiledForce(coordinate_difference_kernel, np.array([s.stiffness for s in springs], dtype=float),
+                              np.array(idata, dtype=np.int64))]
+
     def add_to(self, qforce: np.ndarray, q: np.ndarray, qd: np.ndarray, t: float) -> None:
         f = self.stiffness * (q[self.left] - q[self.right])
         qforce[self.left] -= f
@@ -82,6 +101,18 @@ class AxleTorque:
     reaction: NaturalBody | None
     axis_block: int
     torque: Callable[[float], float]
+
+    @classmethod
+    def compiled(cls, torques: Sequence[AxleTorque]) -> list:
+        """The torques for the compiled path (:func:`~observer.natural.compiled.force_kernels.axle_torque_kernel`);
+        each ``T(t)`` is evaluated in Python once per instant."""
+        from observer.natural.compiled.force_kernels import CompiledForce, axle_torque_kernel
+        idata = [0, len(torques)]
+        for e in torques:
+            reaction = e.reaction.axes if e.reaction is not None else (-1, -1, -1)
+            idata += [e.axis_block, *e.body.axes, *reaction]
+        return [CompiledForce(axle_torque_kernel, np.zeros(0), np.array(idata, dtype=np.int64), len(torques),
+                              lambda t: [float(e.torque(t)) for e in torques])]
 
     def add_to(self, qforce: np.ndarray, q: np.ndarray, qd: np.ndarray, t: float) -> None:
         vector = self.torque(t) * q[self.axis_block:self.axis_block + 3]

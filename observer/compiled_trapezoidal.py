@@ -1,0 +1,253 @@
+"""The trapezoidal step of :mod:`observer.trapezoidal` as one compiled call.
+
+:func:`compiled_trapezoidal_step` has the contract of
+:func:`observer.trapezoidal.trapezoidal_step` (the same equations, Eqs. 13-20, the same
+Newton-Raphson and stopping rule, the same retry with a refreshed tangent, the same
+errors) for a :class:`~observer.natural.compiled.kinematics.CompiledMatrixR`; the
+prediction, the Kalman terms, every trial point's kinematics and projection, the tangent's
+factorizations and the last move of the kinematics to the converged z run inside
+:func:`step_kernel`. Only the refresh of the tangent's force part (a stall, rare) and the
+errors go back to Python. Tests hold it equal to the reference step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numba import njit
+
+from observer.natural.compiled import kinematic_kernels as kk
+from observer.natural.compiled.dense_kernels import lu_factor, lu_solve, lu_solve_matrix, matmul, matvec
+from observer.natural.compiled.force_kernels import applied_forces
+from observer.natural.compiled.kinematics import BlockFactor, CompiledMatrixR
+from observer.natural.matrix_r import KinematicState
+from observer.trapezoidal import (
+    DEFAULT_ACCELERATION_TOL, ROUNDOFF, Correction, NewtonError, Prediction, StepResult, StepStart, TangentBlocks,
+)
+
+#: step_kernel's status codes
+CONVERGED, STALLED, POSITION_FAILED, SINGULAR_PHI, SINGULAR_TANGENT, NON_FINITE = 0, 1, 2, 3, 4, 5
+
+#: the reference's limit on the contraction of a Newton correction before it gives up
+CONTRACTION_LIMIT = 0.8
+
+
+@njit(cache=True)
+def _velocities(z, zhat, dt, k1, c1, c2, d0, use_c2, lu_l, piv_l):
+    """``w(z)`` of Eq. (16) and ``Delta`` there (:meth:`Correction.velocities`)."""
+    if d0.size == 0:
+        return 2.0 / dt * z - zhat, d0.copy()
+    if not use_c2:
+        delta = d0 + matvec(c1, z)
+        return 2.0 / dt * z - zhat + matvec(k1, delta), delta
+    w = lu_solve(lu_l, piv_l, 2.0 / dt * z - zhat + matvec(k1, d0 + matvec(c1, z)))
+    return w, d0 + matvec(c1, z) + matvec(c2, w)
+
+
+@njit(cache=True)
+def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
+                q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_prev, has_prev,
+                k1, k2, c1, c2, use_c2, d0, rkr, rcr,
+                has_first, f_q, f_qd, f_r, f_lu, f_piv, f_lower,
+                l_lu, l_piv, l_lower, has_last,
+                acc_tol, max_iter, contraction, pos_tol, pos_max_iter):
+    """One trapezoidal step (module docstring); see :func:`compiled_trapezoidal_step` for the results."""
+    ni = z_s.size
+    m = d0.size
+    eye = np.eye(ni)
+    # ---- prediction (StepStart.predict)
+    qdd = matvec(r_s, dw_s) + c_s
+    zp = z_s + dt * zd_s + 0.5 * dt**2 * dw_s
+    if has_prev:
+        zp = zp + dt**2 / 6.0 * (dw_s - dw_prev)
+    zhat = 2.0 / dt * z_s + zd_s
+    q_guess = q_s + dt * qd_s + 0.5 * dt**2 * qdd
+    what = 2.0 / dt * w_s + dw_s
+    # ---- Kalman terms (Correction, StepEquations)
+    k1c1 = matmul(k1, c1)
+    k2c1 = matmul(k2, c1)
+    use_l = use_c2 and m > 0
+    lu_l, piv_l = np.zeros((ni, ni)), np.zeros(ni, dtype=np.int64)
+    counts = np.zeros(6, dtype=np.int64)   # residuals, tangent LUs, position solves and iterations, Phi_d LUs, iters
+    empty_state = (np.zeros(cs.n), np.zeros(cs.n), np.zeros(cs.n), np.zeros((cs.n, ni)))
+    if use_l:
+        lu_l, piv_l, ok = lu_factor(eye - matmul(k1, c2))
+        if not ok:
+            return (SINGULAR_TANGENT, counts, zp, zp, zp, zp) + empty_state + (l_lu, l_piv, l_lower, has_last,
+                                                                              np.zeros(0))
+        e = lu_solve_matrix(lu_l, piv_l, k1c1 + 2.0 / dt * matmul(k1, c2))
+    else:
+        e = k1c1
+    gain_part = 0.5 * dt * e + 0.25 * dt**2 * k2c1
+    if use_l:
+        gain_part = gain_part + 0.25 * dt**2 * matmul(matmul(k2, c2), 2.0 / dt * eye + e)
+    force_part = 0.25 * dt**2 * (rkr + matmul(rcr, 2.0 / dt * eye + e))
+    tol = np.maximum(0.25 * acc_tol * dt**2, ROUNDOFF * np.abs(zp))
+    # ---- Newton-Raphson on g(z) (newton() of observer.trapezoidal)
+    last_z = zp.copy()
+    last_q, last_qd, last_c, last_r = empty_state
+    last_lu, last_piv, last_lower = f_lu, f_piv, f_lower
+    last_mbar = np.zeros((ni, ni))
+    x = zp.copy()
+    previous = np.inf
+    converged = False
+    for it in range(1, max_iter + 1):
+        counts[5] = it
+        # residual(x): the trial point's kinematics
+        counts[0] += 1
+        w, delta = _velocities(x, zhat, dt, k1, c1, c2, d0, use_c2, lu_l, piv_l)
+        if has_first and np.array_equal(x, zp):
+            q_t, qd_t = kk.moved_velocity(cs, f_q, f_qd, f_r, w, np.zeros(ni))
+            q_t = f_q.copy()
+            c_t = kk.acceleration_offset(cs, q_t, qd_t, drive_acc, f_lu, f_piv, f_lower)
+            r_t, lu_t, piv_t, lower_t = f_r, f_lu, f_piv, f_lower
+        else:
+            counts[2] += 1
+            status, pit, nfac, q_t, qd_t, c_t, r_t, lu_t, piv_t, lower_t, pres = kk.kinematics(
+                cs, q_guess, x, w, drive, drive_rate, drive_acc, l_lu, l_piv, l_lower, has_last, pos_tol,
+                pos_max_iter)
+            counts[4] += nfac
+            if status != kk.CONVERGED:
+                code = POSITION_FAILED if status == kk.NOT_CONVERGED else SINGULAR_PHI
+                return (code, counts, x, x, x, x, q_t, qd_t, c_t, r_t, l_lu, l_piv, l_lower, has_last, pres)
+            counts[3] += pit
+            l_lu, l_piv, l_lower, has_last = lu_t, piv_t, lower_t, True
+        dw = 2.0 / dt * w - what
+        mbar, qbar = kk.project(cs, r_t, c_t, applied_forces(cs, inputs, q_t, qd_t))
+        res = matvec(mbar, dw) - qbar
+        if m:
+            res = res + matvec(mbar, matvec(k2, delta))
+        res = 0.25 * dt**2 * res
+        last_z, last_q, last_qd, last_c, last_r = x.copy(), q_t, qd_t, c_t, r_t
+        last_lu, last_piv, last_lower, last_mbar = lu_t, piv_t, lower_t, mbar
+        # solve(-res) with the tangent of Eq. (20) at this trial point's Mbar
+        counts[1] += 1
+        lu, piv, ok = lu_factor(mbar + matmul(mbar, gain_part) + force_part)
+        if not ok:
+            return (SINGULAR_TANGENT, counts, x, x, x, x, last_q, last_qd, last_c, last_r, l_lu, l_piv, l_lower,
+                    has_last, np.zeros(0))
+        dx = lu_solve(lu, piv, -res)
+        if not np.all(np.isfinite(dx)):
+            break
+        x = x + dx
+        size = np.max(np.abs(dx) / tol)
+        rate = size / previous if it > 1 else 0.5
+        theta = min(rate, 0.5)
+        if size * theta / (1.0 - theta) <= 1.0:
+            converged = True
+            break
+        if rate > contraction:
+            break
+        previous = size
+    if not converged:
+        return (STALLED, counts, x, x, x, x, last_q, last_qd, last_c, last_r, l_lu, l_piv, l_lower, has_last,
+                np.zeros(0))
+    # ---- the end of the step
+    w, delta = _velocities(x, zhat, dt, k1, c1, c2, d0, use_c2, lu_l, piv_l)
+    dw = 2.0 / dt * w - what
+    q_new, qd_new = kk.moved_velocity(cs, last_q, last_qd, last_r, w, x - last_z)
+    c_new = kk.acceleration_offset(cs, q_new, qd_new, drive_acc, last_lu, last_piv, last_lower)
+    if not (np.all(np.isfinite(q_new)) and np.all(np.isfinite(w))):
+        return (NON_FINITE, counts, x, x, x, x, q_new, qd_new, c_new, last_r, l_lu, l_piv, l_lower, has_last,
+                np.zeros(0))
+    zd = w - matvec(k1, delta) if m else w
+    return (CONVERGED, counts, x, zd, w, dw, q_new, qd_new, c_new, last_r, l_lu, l_piv, l_lower, has_last,
+            np.concatenate((last_lu, last_piv.astype(np.float64), last_lower)))
+
+
+def compiled_trapezoidal_step(
+    kinematics: CompiledMatrixR,
+    start: StepStart,
+    t: float,
+    dt: float,
+    correction: Correction,
+    tangent: TangentBlocks | None,
+    refresh_tangent: Callable[[KinematicState], TangentBlocks],
+    acceleration_tol: float = DEFAULT_ACCELERATION_TOL,
+    max_iter: int = 60,
+    prediction: Prediction | None = None,
+    predicted_state: KinematicState | None = None,
+    step_label: str = "",
+) -> StepResult:
+    """:func:`observer.trapezoidal.trapezoidal_step` in one compiled call (module docstring)."""
+    k = kinematics
+    ni = start.z.size
+    drive, rate, acc, inputs = k._inputs_at(t)
+    s = start.state
+    has_prev = start.dw_previous is not None
+    dw_prev = start.dw_previous if has_prev else start.dw
+    m = correction.channels
+    use_c2 = correction.c2 is not None
+    c2 = correction.c2 if use_c2 else np.zeros((m, ni))
+    first = predicted_state
+    has_first = first is not None and isinstance(first.factor, BlockFactor)
+    if has_first:
+        f_args = (first.q, first.qd, first.r, first.factor.lu, first.factor.piv, first.factor.lower)
+    else:
+        empty = BlockFactor.empty(k.compiled, k.arrays)
+        f_args = (s.q, s.qd, s.r, empty.lu, empty.piv, empty.lower)
+    refreshed = tangent is None
+    if tangent is None:
+        tangent = refresh_tangent(_trial_state(k, start, t, dt, correction, prediction, predicted_state))
+    total = 0
+    counts_total = np.zeros(6, dtype=np.int64)
+    for attempt in range(2):
+        if attempt == 1:
+            if refreshed:
+                break
+            tangent, refreshed = refresh_tangent(_trial_state(k, start, t, dt, correction, prediction,
+                                                              predicted_state)), True
+        last = k._last_factor if isinstance(k._last_factor, BlockFactor) else BlockFactor.empty(k.compiled, k.arrays)
+        out = step_kernel(
+            k.compiled, float(t), float(dt), drive, rate, acc, inputs,
+            s.q, s.qd, s.c, s.r, _f(start.z), _f(start.zd), _f(start.w), _f(start.dw), _f(dw_prev), has_prev,
+            _m(correction.k1, ni, m), _m(correction.k2, ni, m), _m(correction.c1, m, ni), _m(c2, m, ni), use_c2,
+            _f(correction.d0), _m(tangent.rkr, ni, ni), _m(tangent.rcr, ni, ni),
+            has_first, *f_args, last.lu, last.piv, last.lower, isinstance(k._last_factor, BlockFactor),
+            float(acceleration_tol), int(max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter)
+        status, counts, z, zd, w, dw, q, qd, c, r, l_lu, l_piv, l_lower, has_last, extra = out
+        if has_last:
+            k._last_factor = BlockFactor(k.compiled, l_lu, l_piv, l_lower)
+        counts_total += counts
+        k.counters["position_solves"] += int(counts[2])
+        k.counters["position_iterations"] += int(counts[3])
+        k.counters["factorizations"] += int(counts[4])
+        total += int(counts[5])
+        if status == POSITION_FAILED:
+            k.raise_position_error(t, extra, z)
+        if status == SINGULAR_PHI:
+            raise np.linalg.LinAlgError(f"Phi_d is singular at t = {t:.6f} s{step_label}")
+        if status == SINGULAR_TANGENT:
+            raise np.linalg.LinAlgError(f"the tangent of Eq. (20) or I - K1 C2 is singular at t = {t:.6f} s"
+                                        f"{step_label}")
+        if status == NON_FINITE:
+            raise NewtonError(f"non-finite state at t = {t:.6f} s{step_label}")
+        if status == CONVERGED:
+            break
+    if status != CONVERGED:
+        raise NewtonError(f"Newton-Raphson did not converge at t = {t:.6f} s{step_label} after {total} "
+                          f"iterations, the last {int(counts[5])} with a fresh tangent")
+    nlu, npiv = k.arrays.block_data[-1], k.arrays.id.size
+    factor = BlockFactor(k.compiled, extra[:nlu].copy(), extra[nlu:nlu + npiv].astype(np.int64),
+                         extra[nlu + npiv:].copy())
+    state = KinematicState(t, q, qd, c, r, 0, factor)
+    return StepResult(t, state, z, zd, w, dw, total, int(counts_total[0]), int(counts_total[1]), tangent, refreshed)
+
+
+def _trial_state(k: CompiledMatrixR, start: StepStart, t: float, dt: float, correction: Correction,
+                 prediction: Prediction | None, predicted_state: KinematicState | None) -> KinematicState:
+    """The kinematics at the prediction with ``w(z-)`` (StepEquations.trial at ``pred.z``)."""
+    pred = start.predict(dt) if prediction is None else prediction
+    w, _ = correction.velocities(pred.z, pred.zhat, dt)
+    if predicted_state is not None:
+        return k.with_velocity(predicted_state, w)
+    return k.kinematics(pred.q_guess, pred.z, w, t)
+
+
+def _f(x) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=float)
+
+
+def _m(x, rows: int, cols: int) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(x, dtype=float).reshape(rows, cols))

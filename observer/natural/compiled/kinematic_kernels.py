@@ -1,0 +1,220 @@
+"""Compiled matrix-R kinematics (paper Eqs. 3-6) on :class:`~observer.natural.compiled.layout.SystemArrays`.
+
+The algorithms of :class:`observer.natural.matrix_r.MatrixR`, step for step, so that the
+two agree to rounding:
+
+* :func:`solve_position`: Newton-Raphson on ``Phi(q, t) = 0`` for the dependent
+  coordinates at fixed z, starting with a given factorization (modified Newton) and
+  factoring anew whenever an iteration contracts the residual by less than a factor 4;
+* :func:`velocity_problem`: ``R[id] = -Phi_d^{-1} Phi_z``, ``S[id] = -Phi_d^{-1} Phi_t``,
+  ``qd = R zd + S`` (Eq. 4), with the factorization of ``Phi_d`` at q;
+* :func:`acceleration_offset`: ``c[id] = -Phi_d^{-1} (dPhi_q/dt qd + Phi_tt)`` (Eq. 5);
+* :func:`project`: ``Mbar = R^T M R``, ``Qbar = R^T (Q - M c)`` (Eq. 6) with M sparse.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from observer.natural.compiled.constraint_kernels import (
+    acceleration_term, factor_blocks, phi, phi_q, seed_angles, solve_blocks, solve_blocks_vector,
+)
+
+#: solve_position's status codes
+CONVERGED, NOT_CONVERGED, SINGULAR = 0, 1, 2
+
+
+@njit(cache=True)
+def solve_position(sa, q_guess, z, drive, lu, piv, lower, have_factor, tol, max_iter):
+    """``q`` with ``q[iz] = z`` and ``Phi(q, t) = 0`` (module docstring).
+
+    ``lu, piv, lower``: the factorization to start with (used only if ``have_factor``);
+    it is not changed (a refactorization goes to copies).
+
+    Returns
+    -------
+    status, iterations, factorizations, q, phi at q (for the error message)
+    """
+    id, iz, n = sa.id, sa.iz, sa.n
+    q = q_guess.copy()
+    for k in range(iz.size):
+        q[iz[k]] = z[k]
+    seed_angles(sa, q)
+    m, nd = id.size, id.size
+    res = np.empty(m)
+    jac = np.empty((m, n))
+    flu, fpiv, flower = lu, piv, lower
+    factored = have_factor
+    own = False
+    factorizations = 0
+    previous = np.inf
+    for it in range(max_iter + 1):
+        phi(sa, q, drive, res)
+        err = 0.0
+        finite = True
+        for k in range(m):
+            v = abs(res[k])
+            if not np.isfinite(v):
+                finite = False
+            elif v > err:
+                err = v
+        if finite and err < tol:
+            return CONVERGED, it, factorizations, q, res
+        if not finite or it == max_iter:
+            break
+        if err > 0.25 * previous:
+            factored = False      # poor contraction: full Newton from here on
+        if not factored:
+            if not own:
+                flu, fpiv, flower = lu.copy(), piv.copy(), lower.copy()
+                own = True
+            phi_q(sa, q, jac)
+            factorizations += 1
+            if factor_blocks(sa, jac, flu, fpiv, flower) >= 0:
+                return SINGULAR, it, factorizations, q, res
+            factored = True
+        dx = solve_blocks_vector(sa, flu, fpiv, flower, -res)
+        for k in range(nd):
+            q[id[k]] += dx[k]
+        previous = err
+    return NOT_CONVERGED, max_iter, factorizations, q, res
+
+
+@njit(cache=True)
+def velocity_problem(sa, q, zd, drive_rate, lu, piv, lower):
+    """Factor ``Phi_d`` at q into ``lu, piv, lower``; R and ``qd = R zd + S`` (Eq. 4).
+
+    Returns
+    -------
+    singular pivot (-1 if none), R (n, n_i), qd
+    """
+    driver_rows, id, iz, n = sa.driver_rows, sa.id, sa.iz, sa.n
+    n, ni, nd = n, iz.size, id.size
+    jac = np.empty((nd, n))
+    phi_q(sa, q, jac)
+    r = np.zeros((n, ni))
+    qd = np.zeros(n)
+    bad = factor_blocks(sa, jac, lu, piv, lower)
+    if bad >= 0:
+        return bad, r, qd
+    rhs = np.zeros((nd, ni + 1))
+    for k in range(nd):
+        for j in range(ni):
+            rhs[k, j] = -jac[k, iz[j]]
+    for k in range(driver_rows.size):
+        rhs[driver_rows[k], ni] = drive_rate[k]      # -Phi_t = +df/dt
+    sol = np.empty((nd, ni + 1))
+    solve_blocks(sa, lu, piv, lower, rhs, sol)
+    for j in range(ni):
+        r[iz[j], j] = 1.0
+    for k in range(nd):
+        for j in range(ni):
+            r[id[k], j] = sol[k, j]
+    for i in range(n):
+        acc = 0.0
+        for j in range(ni):
+            acc += r[i, j] * zd[j]
+        qd[i] = acc
+    for k in range(nd):
+        qd[id[k]] += sol[k, ni]
+    return -1, r, qd
+
+
+@njit(cache=True)
+def acceleration_offset(sa, q, qd, drive_acc, lu, piv, lower):
+    """``c`` of Eq. (5): zero on ``iz``, ``-Phi_d^{-1} (dPhi_q/dt qd + Phi_tt)`` on ``id``."""
+    id, n = sa.id, sa.n
+    nd = id.size
+    term = np.empty(nd)
+    acceleration_term(sa, q, qd, drive_acc, term)
+    sol = solve_blocks_vector(sa, lu, piv, lower, -term)
+    c = np.zeros(n)
+    for k in range(nd):
+        c[id[k]] = sol[k]
+    return c
+
+
+@njit(cache=True)
+def moved_velocity(sa, q, qd, r, zd, dz):
+    """``with_velocity``: ``q + R dz`` and ``qd + R (zd - qd[iz])`` at the same R and S."""
+    iz, n = sa.iz, sa.n
+    n, ni = n, iz.size
+    q_new = q.copy()
+    qd_new = qd.copy()
+    for i in range(n):
+        a, b = 0.0, 0.0
+        for j in range(ni):
+            a += r[i, j] * dz[j]
+            b += r[i, j] * (zd[j] - qd[iz[j]])
+        q_new[i] += a
+        qd_new[i] += b
+    return q_new, qd_new
+
+
+@njit(cache=True)
+def mass_times_vector(sa, x):
+    """``M x`` (M in compressed sparse rows)."""
+    mass_idx, mass_ptr, mass_val, n = sa.mass_idx, sa.mass_ptr, sa.mass_val, sa.n
+    out = np.zeros(n)
+    for i in range(n):
+        acc = 0.0
+        for t in range(mass_ptr[i], mass_ptr[i + 1]):
+            acc += mass_val[t] * x[mass_idx[t]]
+        out[i] = acc
+    return out
+
+
+@njit(cache=True)
+def mass_times_matrix(sa, x):
+    """``M X`` for the columns of X."""
+    mass_idx, mass_ptr, mass_val, n = sa.mass_idx, sa.mass_ptr, sa.mass_val, sa.n
+    ncol = x.shape[1]
+    out = np.zeros((n, ncol))
+    for i in range(n):
+        for t in range(mass_ptr[i], mass_ptr[i + 1]):
+            j, v = mass_idx[t], mass_val[t]
+            for col in range(ncol):
+                out[i, col] += v * x[j, col]
+    return out
+
+
+@njit(cache=True)
+def project(sa, r, c, qforce):
+    """Eq. (6): ``Mbar = R^T M R`` and ``Qbar = R^T (Q - M c)``."""
+    mr = mass_times_matrix(sa, r)
+    mc = mass_times_vector(sa, c)
+    n, ni = r.shape
+    mbar = np.zeros((ni, ni))
+    qbar = np.zeros(ni)
+    for i in range(n):
+        f = qforce[i] - mc[i]
+        for a in range(ni):
+            ria = r[i, a]
+            if ria != 0.0:
+                qbar[a] += ria * f
+                for b in range(ni):
+                    mbar[a, b] += ria * mr[i, b]
+    return mbar, qbar
+
+
+@njit(cache=True)
+def kinematics(sa, q_guess, z, zd, drive, drive_rate, drive_acc, lu, piv, lower, have_factor, tol, max_iter):
+    """Position, velocity and acceleration problems at ``(z, zd, t)``, as :meth:`MatrixR.kinematics`.
+
+    ``lu, piv, lower``: the last converged factorization (the position problem starts
+    from it). Returns ``status, position iterations, factorizations, q, qd, c, R`` and the
+    new factorization ``lu, piv, lower`` at q (status :data:`SINGULAR` for a singular
+    ``Phi_d`` at q; then ``res`` is empty), and the last position residual ``res``.
+    """
+    status, it, factorizations, q, res = solve_position(sa, q_guess, z, drive, lu, piv, lower, have_factor,
+                                                         tol, max_iter)
+    new_lu, new_piv, new_lower = np.empty_like(lu), np.empty_like(piv), np.empty_like(lower)
+    if status != CONVERGED:
+        return status, it, factorizations, q, np.zeros(sa.n), np.zeros(sa.n), np.zeros((sa.n, sa.iz.size)), \
+            new_lu, new_piv, new_lower, res
+    bad, r, qd = velocity_problem(sa, q, zd, drive_rate, new_lu, new_piv, new_lower)
+    if bad >= 0:
+        return SINGULAR, it, factorizations + 1, q, qd, np.zeros(sa.n), r, new_lu, new_piv, new_lower, res
+    c = acceleration_offset(sa, q, qd, drive_acc, new_lu, new_piv, new_lower)
+    return CONVERGED, it, factorizations + 1, q, qd, c, r, new_lu, new_piv, new_lower, res

@@ -1,0 +1,191 @@
+"""A :class:`~observer.natural.matrix_r.MatrixR` whose kinematics and projections run compiled.
+
+:class:`CompiledMatrixR` keeps the reference's interface, counters and errors and answers
+every problem with the kernels of :mod:`observer.natural.compiled.kinematic_kernels`; the
+state's ``factor`` is a :class:`BlockFactor` of ``Phi_d`` (block triangular order). What it
+cannot take, :func:`compiled_kinematics` hands back to the reference with a warning.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from observer.natural.compiled import kinematic_kernels as kk
+from observer.natural.compiled.force_kernels import applied_forces
+from observer.natural.compiled.layout import (
+    CompiledSystem, ForceArrays, SystemArrays, UnsupportedSystemError, compiled_system, force_arrays, system_arrays,
+)
+from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
+
+
+class CompiledPathWarning(UserWarning):
+    """The compiled path cannot take a system: it runs on the reference path instead."""
+
+
+class BlockFactor:
+    """The block LU of ``Phi_d`` at one configuration; :meth:`solve` gives ``Phi_d^{-1} b``."""
+
+    __slots__ = ("system", "lu", "piv", "lower")
+
+    def __init__(self, system: CompiledSystem, lu: np.ndarray, piv: np.ndarray, lower: np.ndarray) -> None:
+        self.system, self.lu, self.piv, self.lower = system, lu, piv, lower
+
+    @classmethod
+    def empty(cls, system: CompiledSystem, arrays: SystemArrays) -> BlockFactor:
+        return cls(system, np.zeros(arrays.block_data[-1]), np.zeros(arrays.id.size, dtype=np.int64),
+                   np.zeros(arrays.lower_row.size))
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        b = np.asarray(rhs, dtype=float)
+        if b.shape[:1] != self.piv.shape:   # the kernel does not check bounds
+            raise ValueError(f"right-hand side of shape {b.shape} for a Phi_d of size {self.piv.size}")
+        b2 = np.ascontiguousarray(b.reshape(b.shape[0], -1))
+        out = np.empty_like(b2)
+        from observer.natural.compiled.constraint_kernels import solve_blocks
+        solve_blocks(self.system, self.lu, self.piv, self.lower, b2, out)
+        return out.reshape(b.shape)
+
+
+@dataclass
+class CompiledMatrixR(MatrixR):
+    """:class:`~observer.natural.matrix_r.MatrixR` on compiled kernels (module docstring).
+
+    Raises
+    ------
+    UnsupportedSystemError
+        From :func:`~observer.natural.compiled.layout.system_arrays` and
+        :func:`~observer.natural.compiled.layout.force_arrays` when the system is outside
+        the compiled path (use :func:`compiled_kinematics` for the fallback).
+    """
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.arrays = system_arrays(self)
+        self._force_count = len(self.system.forces)
+        self.forces: ForceArrays = force_arrays(self.system.forces)
+        self.compiled = compiled_system(self.arrays, self.forces)
+        self._last_factor = None
+        self._time_key: float | None = None
+
+    # ---------------------------------------------------------------- time inputs
+    def _inputs_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The drivers' ``f, df/dt, d2f/dt2`` and the force elements' inputs at t (once per t)."""
+        if t != self._time_key:
+            quad = self.system.quadratic
+            rows = self.arrays.driver_rows
+            self._time_values = (np.ascontiguousarray(quad._drive(t, 0)[rows]),
+                                 np.ascontiguousarray(quad._drive(t, 1)[rows]),
+                                 np.ascontiguousarray(quad._drive(t, 2)[rows]),
+                                 self.forces.inputs(t))
+            self._time_key = t
+        return self._time_values
+
+    # ---------------------------------------------------------------- linear algebra
+    @staticmethod
+    def _solve(factor, rhs: np.ndarray) -> np.ndarray:
+        if isinstance(factor, BlockFactor):
+            return factor.solve(rhs)
+        return MatrixR._solve(factor, rhs)
+
+    # ---------------------------------------------------------------- problems
+    def solve_position(self, q_guess: np.ndarray, z: np.ndarray, t: float) -> tuple[np.ndarray, int]:
+        """As :meth:`MatrixR.solve_position` (modified Newton from the last factorization)."""
+        drive = self._inputs_at(t)[0]
+        last = self._last_factor if isinstance(self._last_factor, BlockFactor) else BlockFactor.empty(self.compiled, self.arrays)
+        self.counters["position_solves"] += 1
+        status, it, factorizations, q, res = kk.solve_position(
+            self.compiled, np.ascontiguousarray(q_guess, dtype=float), np.ascontiguousarray(z, dtype=float), drive,
+            last.lu, last.piv, last.lower, isinstance(self._last_factor, BlockFactor), self.tol, self.max_iter)
+        self.counters["factorizations"] += factorizations
+        if status == kk.CONVERGED:
+            self.counters["position_iterations"] += it
+            return q, it
+        self.raise_position_error(t, res, z, singular=status == kk.SINGULAR)
+
+    def raise_position_error(self, t: float, res: np.ndarray, z: np.ndarray, singular: bool = False) -> None:
+        """Raise :class:`PositionProblemError` as the reference does, from the last residual."""
+        worst = int(np.argmax(np.abs(res)))
+        err = float(np.max(np.abs(res)))
+        what = "a singular Phi_d" if singular else f"max |Phi| = {err:.3e}"
+        raise PositionProblemError(
+            f"position problem did not converge at t = {t:.6f} s: {what} in "
+            f"constraint '{self.system.constraint_labels[worst]}'; independent coordinates "
+            f"{ {self.system.coordinates.names[i]: round(float(v), 6) for i, v in zip(self.iz, z)} }"
+        )
+
+    def at_configuration(self, q: np.ndarray, zd: np.ndarray, t: float, position_iterations: int = 0
+                         ) -> KinematicState:
+        """Eqs. (4)-(5) at q, as :meth:`MatrixR.at_configuration`."""
+        _, rate, acc, _ = self._inputs_at(t)
+        factor = BlockFactor.empty(self.compiled, self.arrays)
+        q = np.ascontiguousarray(q, dtype=float)
+        self.counters["factorizations"] += 1
+        bad, r, qd = kk.velocity_problem(self.compiled, q, np.ascontiguousarray(zd, dtype=float), rate,
+                                         factor.lu, factor.piv, factor.lower)
+        if bad >= 0:
+            raise np.linalg.LinAlgError(f"Phi_d is singular at t = {t:.6f} s (zero pivot at block position {bad})")
+        c = kk.acceleration_offset(self.compiled, q, qd, acc, factor.lu, factor.piv, factor.lower)
+        return KinematicState(t, q, qd, c, r, position_iterations, factor)
+
+    def with_velocity(self, state: KinematicState, zd: np.ndarray, dz: np.ndarray | None = None) -> KinematicState:
+        """As :meth:`MatrixR.with_velocity`."""
+        if not isinstance(state.factor, BlockFactor):
+            raise ValueError("with_velocity needs a state from kinematics() or at_configuration()")
+        zd = np.ascontiguousarray(zd, dtype=float)
+        step = np.zeros(self.n_independent) if dz is None else np.ascontiguousarray(dz, dtype=float)
+        q, qd = kk.moved_velocity(self.compiled, state.q, state.qd, state.r, zd, step)
+        if dz is None:
+            q = state.q
+        f = state.factor
+        c = kk.acceleration_offset(self.compiled, q, qd, self._inputs_at(state.t)[2], f.lu, f.piv, f.lower)
+        return KinematicState(state.t, q, qd, c, state.r, 0, f)
+
+    def _with_acceleration_term(self, state: KinematicState) -> KinematicState:
+        f = state.factor
+        state.c[:] = kk.acceleration_offset(self.compiled, state.q, state.qd, self._inputs_at(state.t)[2],
+                                            f.lu, f.piv, f.lower)
+        return state
+
+    # ---------------------------------------------------------------- dynamics
+    def applied_forces(self, q: np.ndarray, qd: np.ndarray, t: float) -> np.ndarray:
+        """``Q(q, qd, t)`` by the compiled force kernels."""
+        if len(self.system.forces) != self._force_count:   # an element was added after build()
+            self.forces = force_arrays(self.system.forces)
+            self.compiled = compiled_system(self.arrays, self.forces)
+            self._force_count = len(self.system.forces)
+            self._time_key = None
+        return applied_forces(self.compiled, self._inputs_at(t)[3], np.ascontiguousarray(q, dtype=float),
+                              np.ascontiguousarray(qd, dtype=float))
+
+    def projected(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. (6), as :meth:`MatrixR.projected`."""
+        return kk.project(self.compiled, state.r, state.c, self.applied_forces(state.q, state.qd, state.t))
+
+    def projected_stiffness_damping(self, state: KinematicState, eps: float = 1e-7) -> tuple[np.ndarray, ...]:
+        """As :meth:`MatrixR.projected_stiffness_damping`, with the compiled forces."""
+        q, qd, r, t = state.q, state.qd, state.r, state.t
+        q0 = self.applied_forces(q, qd, t)
+        kr = np.empty_like(r)
+        cr = np.empty_like(r)
+        for j in range(r.shape[1]):
+            kr[:, j] = -(self.applied_forces(q + eps * r[:, j], qd, t) - q0) / eps
+            cr[:, j] = -(self.applied_forces(q, qd + eps * r[:, j], t) - q0) / eps
+        return r.T @ self.system.mass @ r, r.T @ kr, r.T @ cr
+
+
+def compiled_kinematics(kinematics: MatrixR) -> MatrixR:
+    """The compiled counterpart of ``kinematics``, or ``kinematics`` itself with a
+    :class:`CompiledPathWarning` that says why (redundant constraints, a force element
+    without a compiled form)."""
+    if isinstance(kinematics, CompiledMatrixR):
+        return kinematics
+    try:
+        return CompiledMatrixR(kinematics.system, tuple(int(i) for i in kinematics.iz), kinematics.tol,
+                               kinematics.max_iter)
+    except UnsupportedSystemError as exc:
+        warnings.warn(f"the compiled path cannot take this system ({exc}); running the reference path",
+                      CompiledPathWarning, stacklevel=2)
+        return kinematics
