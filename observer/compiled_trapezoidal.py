@@ -235,6 +235,17 @@ def compiled_trapezoidal_step(
     return StepResult(t, state, z, zd, w, dw, total, int(counts_total[0]), int(counts_total[1]), tangent, refreshed)
 
 
+def warm_up_step(cs, q, qd, c, r, z, drive, inputs, factor: BlockFactor) -> None:
+    """Run :func:`step_kernel` once (a model step of 1 ms from ``q``, zero inputs) to compile it."""
+    ni = r.shape[1]
+    zeros, eye = np.zeros(ni), np.eye(ni)
+    no = np.zeros((ni, 0))
+    step_kernel(cs, 0.0, 1e-3, drive, drive, drive, inputs, q, qd, c, r, z, zeros, zeros, zeros, zeros, False,
+                no, no, np.zeros((0, ni)), np.zeros((0, ni)), False, np.zeros(0), eye, eye,
+                False, q, qd, r, factor.lu, factor.piv, factor.lower, factor.lu, factor.piv, factor.lower, False,
+                DEFAULT_ACCELERATION_TOL, 1, CONTRACTION_LIMIT, 1e-11, 1)
+
+
 def _trial_state(k: CompiledMatrixR, start: StepStart, t: float, dt: float, correction: Correction,
                  prediction: Prediction | None, predicted_state: KinematicState | None) -> KinematicState:
     """The kinematics at the prediction with ``w(z-)`` (StepEquations.trial at ``pred.z``)."""

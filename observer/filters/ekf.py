@@ -75,7 +75,9 @@ from observer.filters.filter_interface import (
 from observer.filters.riccati import (
     LyapunovTransition, check_covariance, check_positive_semidefinite, kalman_gain, riccati_step,
 )
+from observer.filters.riccati_kernels import measurement_step
 from observer.filters.state_layout import StateLayout
+from observer.natural.compiled.kinematics import CompiledMatrixR
 from observer.integrator import TrapezoidalIntegrator
 from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
 from observer.sensors.kinds import coordinate_sensor
@@ -503,6 +505,16 @@ class EKFObserver:
         xi = meas.sample_covariance * self.dt
         delta = meas.h - meas.y           # Delta at the prediction
         blocks, lay = self._blocks, self.layout
+        if isinstance(self.kinematics, CompiledMatrixR):     # the same steps in one compiled call
+            c2 = np.zeros((meas.size, lay.n_z)) if meas.c2 is None else meas.c2
+            p_new, gain, scale, ok = measurement_step(
+                self.p, blocks.transition.f, blocks.transition.q_d, np.ascontiguousarray(c), np.ascontiguousarray(xi),
+                np.ascontiguousarray(delta, dtype=float), np.ascontiguousarray(c2, dtype=float), meas.c2 is not None,
+                lay.n_z, self.dt, self.max_gain_step, self.max_correction_rate, self.max_correction_acceleration,
+                self.max_velocity_coupling)
+            if not ok:
+                raise np.linalg.LinAlgError("a covariance of the Riccati step is not positive definite")
+            return p_new, gain, scale
         scale = 1.0
         for attempt in range(4):   # the gain grows a little as P shrinks less: check again
             p_new = riccati_step(self.p, blocks.a, c, self.theta, xi / scale, self.dt, blocks.transition)

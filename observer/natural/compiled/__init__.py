@@ -9,3 +9,6 @@ projected dynamics on them in compiled code; :class:`~observer.natural.compiled.
 is a :class:`~observer.natural.matrix_r.MatrixR` that calls them. The numpy code stays the
 reference: tests hold the two equal.
 """
+
+# before any kernel is compiled or loaded: numba's cache stamps over every kernel source
+import observer.kernel_cache  # noqa: E402,F401

@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def expression_value(ex, e, q, out):
     """``out = sum_t coef[t] q[start[t]:start[t]+3] + const[e]`` (:class:`~observer.natural.compiled.layout.Expressions`)."""
     out[0], out[1], out[2] = ex.const[e, 0], ex.const[e, 1], ex.const[e, 2]
@@ -39,7 +39,7 @@ def expression_value(ex, e, q, out):
         out[2] += c * q[s + 2]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def expression_rate(ex, e, qd, out):
     """The time derivative of expression e for the velocities qd (no constant)."""
     out[0] = out[1] = out[2] = 0.0
@@ -50,7 +50,7 @@ def expression_rate(ex, e, qd, out):
         out[2] += c * qd[s + 2]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _dot3(x, y):
     return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
 
@@ -81,7 +81,7 @@ def phi(sa, q, drive, out):
         out[mq + k] = _dot3(u, a) * math.sin(th) + _dot3(u, b) * math.cos(th)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _add_gradient(ex, e, row, weight, vector, jac):
     """``jac[row, s:s+3] += weight c vector`` for every term ``(c, s)`` of expression e."""
     for t in range(ex.ptr[e], ex.ptr[e + 1]):

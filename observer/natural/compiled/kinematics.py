@@ -69,6 +69,27 @@ class CompiledMatrixR(MatrixR):
         self.compiled = compiled_system(self.arrays, self.forces)
         self._last_factor = None
         self._time_key: float | None = None
+        self.warm_up()
+
+    def warm_up(self) -> None:
+        """Run every kernel once at the design configuration (zero inputs), so that numba
+        compiles them (or loads them from its cache) now and not inside a timed step."""
+        from observer.compiled_trapezoidal import warm_up_step
+
+        a = self.arrays
+        q0 = self.system.coordinates.initial_vector()
+        z0, zd0 = q0[a.iz], np.zeros(a.iz.size)
+        drive, inputs = np.zeros(a.driver_rows.size), np.zeros(self.forces.n_inputs)
+        empty = BlockFactor.empty(self.compiled, a)
+        try:
+            out = kk.kinematics(self.compiled, q0, z0, zd0, drive, drive, drive, empty.lu, empty.piv, empty.lower,
+                                False, self.tol, self.max_iter)
+            q, qd, c, r = out[3:7]
+            kk.project(self.compiled, r, c, applied_forces(self.compiled, inputs, q, qd))
+            kk.moved_velocity(self.compiled, q, qd, r, zd0, zd0)
+            warm_up_step(self.compiled, q, qd, c, r, np.ascontiguousarray(q[a.iz]), drive, inputs, empty)
+        except (ValueError, ArithmeticError):
+            pass    # the values do not matter here, only that every kernel was compiled
 
     # ---------------------------------------------------------------- time inputs
     def _inputs_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

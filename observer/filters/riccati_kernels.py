@@ -1,0 +1,187 @@
+"""The continuous EKF's measurement step in compiled code: Riccati step, gain, correction limit.
+
+What :meth:`observer.filters.ekf.EKFObserver._measurement` does with
+:func:`observer.filters.riccati.riccati_step` and :func:`~observer.filters.riccati.kalman_gain`,
+in one call, in the same order::
+
+    for up to 4 attempts:
+        P  = M(dt/2) L M(dt/2) P        M: P - P C^T (C P C^T + Xi / (s tau))^{-1} C P,   L: F P F^T + Q_d
+        K  = P C^T (Xi / s)^{-1}
+        excess = max(dt rho(C K) / max_gain_step, |K_z Delta|_inf / max_rate,
+                     |K_w Delta|_inf / max_acceleration, rho(K_z C2) / max_coupling)
+        stop if excess <= 1 + 1e-6, else s = s / excess
+
+with ``rho`` the spectral radius, bounded first by the largest row sum (the eigenvalues
+only where the bound does not decide). ``C K = C P C^T (Xi/s)^{-1}`` has the eigenvalues of
+the symmetric ``L^{-1} C P C^T L^{-T}`` (``Xi/s = L L^T``): a symmetric eigenvalue problem
+instead of the general one of the reference (the same radius to rounding). The symmetric
+positive-definite solves go through a Cholesky factorization, as scipy's ``assume_a="pos"``
+does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
+
+
+@njit(cache=True)
+def _cholesky_solve(a, b):
+    """``A^{-1} B`` for symmetric positive-definite A (lower Cholesky factor); ``ok`` False if not SPD."""
+    n = a.shape[0]
+    low = np.zeros((n, n))
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= low[j, k] * low[j, k]
+        if not s > 0.0:
+            return b.copy(), False
+        d = math.sqrt(s)
+        low[j, j] = d
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= low[i, k] * low[j, k]
+            low[i, j] = s / d
+    x = b.copy()
+    for col in range(b.shape[1]):
+        for i in range(n):
+            acc = x[i, col]
+            for k in range(i):
+                acc -= low[i, k] * x[k, col]
+            x[i, col] = acc / low[i, i]
+        for i in range(n - 1, -1, -1):
+            acc = x[i, col]
+            for k in range(i + 1, n):
+                acc -= low[k, i] * x[k, col]
+            x[i, col] = acc / low[i, i]
+    return x, True
+
+
+@njit(cache=True)
+def _cholesky_lower(a):
+    """Lower Cholesky factor of symmetric positive-definite A; ``ok`` False if it is not."""
+    n = a.shape[0]
+    low = np.zeros((n, n))
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= low[j, k] * low[j, k]
+        if not s > 0.0:
+            return low, False
+        d = math.sqrt(s)
+        low[j, j] = d
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= low[i, k] * low[j, k]
+            low[i, j] = s / d
+    return low, True
+
+
+@njit(cache=True)
+def _lower_solve(low, b):
+    """``L^{-1} B`` for lower triangular L."""
+    x = b.copy()
+    n = low.shape[0]
+    for col in range(b.shape[1]):
+        for i in range(n):
+            acc = x[i, col]
+            for k in range(i):
+                acc -= low[i, k] * x[k, col]
+            x[i, col] = acc / low[i, i]
+    return x
+
+
+@njit(cache=True)
+def gain_step_radius(cpc, xi, limit):
+    """Spectral radius of ``C P C^T Xi^{-1}`` (``cpc = C P C^T``), or a row-sum bound of it within ``limit``."""
+    low, ok = _cholesky_lower(xi)
+    if not ok:
+        return np.inf
+    # the row-sum bound of C K first, as the reference
+    ck = _cholesky_solve(xi, np.ascontiguousarray(cpc))[0].T     # (Xi^{-1} C P C^T)^T = C P C^T Xi^{-1}
+    bound = 0.0
+    for i in range(ck.shape[0]):
+        row = 0.0
+        for j in range(ck.shape[1]):
+            row += abs(ck[i, j])
+        bound = max(bound, row)
+    if bound <= limit or bound == 0.0:
+        return bound
+    m = _lower_solve(low, np.ascontiguousarray(_lower_solve(low, np.ascontiguousarray(cpc)).T))
+    return min(bound, np.max(np.abs(np.linalg.eigvalsh(_symmetric(m)))))
+
+
+@njit(cache=True)
+def _symmetric(m):
+    return 0.5 * (m + m.T)
+
+
+@njit(cache=True)
+def measurement_flow(p, c, xi, tau):
+    """Exact solution of ``dP/dt = -P C^T Xi^{-1} C P`` over ``tau``; ``ok`` False if S is not SPD."""
+    pct = p @ c.T
+    s = c @ pct + xi / tau
+    sol, ok = _cholesky_solve(s, np.ascontiguousarray(pct.T))
+    return _symmetric(p - pct @ sol), ok
+
+
+@njit(cache=True)
+def spectral_radius(m, limit):
+    """``max |eig(m)|``, or its largest-row-sum bound where the bound is within ``limit``."""
+    if m.size == 0:
+        return 0.0
+    bound = 0.0
+    for i in range(m.shape[0]):
+        row = 0.0
+        for j in range(m.shape[1]):
+            row += abs(m[i, j])
+        bound = max(bound, row)
+    if bound <= limit or bound == 0.0:
+        return bound
+    return min(bound, np.max(np.abs(np.linalg.eigvals(m.astype(np.complex128)))))
+
+
+@njit(cache=True)
+def measurement_step(p, f, q_d, c, xi, delta, c2, use_c2, nz, dt, max_gain_step, max_rate, max_acceleration,
+                     max_coupling):
+    """The Riccati step, the gain and the correction limit (module docstring).
+
+    ``c`` the used channels' rows of ``C`` (m x state size), ``xi = R_d dt``, ``delta =
+    h(x-) - y``, ``c2`` their ``dh/dw`` (used if ``use_c2``), ``nz`` the number of positions.
+
+    Returns
+    -------
+    p_new, gain, scale, ok (False: a covariance was not positive definite)
+    """
+    scale = 1.0
+    p_new, gain = p.copy(), np.zeros((p.shape[0], c.shape[0]))
+    for attempt in range(4):
+        xs = xi / scale
+        q, ok = measurement_flow(p, c, xs, 0.5 * dt)
+        if not ok:
+            return p_new, gain, scale, False
+        q = _symmetric(f @ q @ f.T + q_d)
+        p_new, ok = measurement_flow(q, c, xs, 0.5 * dt)
+        if not ok:
+            return p_new, gain, scale, False
+        kt, ok = _cholesky_solve(xs, np.ascontiguousarray(c @ p_new))
+        if not ok:
+            return p_new, gain, scale, False
+        gain = np.ascontiguousarray(kt.T)
+        kz, kw = gain[:nz], gain[nz:2 * nz]
+        cpc = c @ p_new @ c.T
+        excess = max(dt * gain_step_radius(cpc, xs, max_gain_step / dt) / max_gain_step,
+                     np.max(np.abs(kz @ delta)) / max_rate if delta.size else 0.0,
+                     np.max(np.abs(kw @ delta)) / max_acceleration if delta.size else 0.0)
+        if use_c2:
+            excess = max(excess, spectral_radius(np.ascontiguousarray(kz) @ c2, max_coupling) / max_coupling)
+        if excess <= 1.0 + 1e-6 or attempt == 3:
+            break
+        scale /= excess
+    return p_new, gain, scale, True
