@@ -303,10 +303,13 @@ class EKFObserver:
         redoes only the velocity and acceleration terms.
         """
         k = self.kinematics
+        eps = 1e-6   # ~sqrt(machine eps) of O(1) coordinates: no position solve's tolerance in f now
+        if isinstance(k, CompiledMatrixR):     # the same differences in one compiled call
+            mbar, dz, dwv = k.jacobian_of_accelerations(state, eps)
+            return mbar, -mbar @ dz, -mbar @ dwv
         w = state.qd[k.iz]
         mbar, _ = k.projected(state)
         dw0 = k.accelerations(state)
-        eps = 1e-6   # ~sqrt(machine eps) of O(1) coordinates: no position solve's tolerance in f now
         ni = k.n_independent
         dz, dwv = np.empty((ni, ni)), np.empty((ni, ni))
         for j in range(ni):

@@ -226,10 +226,14 @@ def innovation(y: np.ndarray, predicted: np.ndarray, s_full: np.ndarray, gate: I
         Channel names, for the rejections.
     """
     finite = np.isfinite(y)
-    rejected = [Rejection(int(i), names[i], "non-finite value") for i in np.flatnonzero(~finite)]
-    present = np.flatnonzero(finite)
-    nu = y[present] - predicted[present]
-    s = s_full[np.ix_(present, present)]
+    if finite.all():       # the usual case, without the copies of a subset
+        rejected, present = [], np.arange(y.size)
+        nu, s = y - predicted, s_full
+    else:
+        rejected = [Rejection(int(i), names[i], "non-finite value") for i in np.flatnonzero(~finite)]
+        present = np.flatnonzero(finite)
+        nu = y[present] - predicted[present]
+        s = s_full[np.ix_(present, present)]
     standardized = nu / np.sqrt(np.diag(s))
     bound = gate.sigmas
     accepted = np.abs(standardized) <= bound if gate.enabled else np.ones(present.size, dtype=bool)
@@ -238,15 +242,19 @@ def innovation(y: np.ndarray, predicted: np.ndarray, s_full: np.ndarray, gate: I
         rejected.append(Rejection(i, names[i], f"gate: standardized innovation {standardized[k]:+.3g} "
                                                f"beyond +-{bound:.3g} (innovation {nu[k]:+.4g})"))
     acc = np.flatnonzero(accepted)
-    nis = float(nu[acc] @ np.linalg.solve(s[np.ix_(acc, acc)], nu[acc])) if acc.size else 0.0
+    if acc.size == present.size:
+        nis = float(nu @ np.linalg.solve(s, nu)) if acc.size else 0.0
+    else:
+        nis = float(nu[acc] @ np.linalg.solve(s[np.ix_(acc, acc)], nu[acc])) if acc.size else 0.0
     rejected.sort(key=lambda r: r.channel)
     return Innovation(present, nu, s, standardized, accepted, nis, tuple(names)), tuple(rejected)
 
 
 @cache
-def _blas_controller():
+def _blas_libraries() -> tuple:
+    """The BLAS libraries loaded in this process (threadpoolctl's controllers, found once)."""
     from threadpoolctl import ThreadpoolController
-    return ThreadpoolController()
+    return tuple(ThreadpoolController().select(user_api="blas").lib_controllers)
 
 
 @contextlib.contextmanager
@@ -255,8 +263,18 @@ def one_blas_thread() -> Iterator[None]:
 
     The observers' matrices are small (at most a few hundred rows): a multithreaded BLAS
     only adds synchronization, and on a loaded machine a 36 x 36 solve took 2.3 ms
-    instead of 4 us with two threads. Every ``update`` enters this itself (about 17 us,
-    with the controller made once), so a caller need not.
+    instead of 4 us with two threads. Every ``update`` enters this itself, so a caller need
+    not; the libraries are found once and only those not at one thread already are set
+    and restored (threadpoolctl's ``limit`` context cost 50 us per update).
     """
-    with _blas_controller().limit(limits=1, user_api="blas"):
+    changed = []
+    for lib in _blas_libraries():
+        threads = lib.num_threads
+        if threads != 1:
+            lib.set_num_threads(1)
+            changed.append((lib, threads))
+    try:
         yield
+    finally:
+        for lib, threads in changed:
+            lib.set_num_threads(threads)

@@ -24,7 +24,6 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from scipy.linalg import block_diag
 
 from observer.natural.matrix_r import KinematicState, MatrixR
 from observer.natural.sensitivities import acceleration_sensitivities, velocity_sensitivity
@@ -192,7 +191,21 @@ def stack_measurement(sensors: Mapping[str, Sensor], sample: Mapping[str, np.nda
         empty = np.zeros(0)
         return StackedMeasurement((), empty, empty, np.zeros((0, ni)), None, np.zeros((0, 0)), ())
     return StackedMeasurement(tuple(sample), np.concatenate(ys), np.concatenate(hs), np.vstack(c1s),
-                              np.vstack(c2s) if any_c2 else None, block_diag(*covs), tuple(names))
+                              np.vstack(c2s) if any_c2 else None, _block_diagonal(covs), tuple(names))
+
+
+def _block_diagonal(blocks: list[np.ndarray]) -> np.ndarray:
+    """``scipy.linalg.block_diag`` of square blocks (which costs 0.1 ms per call; this a few us)."""
+    if len(blocks) == 1:
+        return np.array(blocks[0], dtype=float)
+    size = sum(b.shape[0] for b in blocks)
+    out = np.zeros((size, size))
+    start = 0
+    for b in blocks:
+        k = b.shape[0]
+        out[start:start + k, start:start + k] = b
+        start += k
+    return out
 
 
 def check_sample(sample: Mapping[str, np.ndarray] | np.ndarray | None, sensors: Mapping[str, Sensor],

@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from observer.natural.compiled.dense_kernels import cholesky_solve
+from observer.natural.compiled.force_kernels import applied_forces
 from observer.natural.compiled.constraint_kernels import (
     acceleration_term, factor_blocks, phi, phi_q, seed_angles, solve_blocks, solve_blocks_vector,
 )
@@ -218,3 +220,52 @@ def kinematics(sa, q_guess, z, zd, drive, drive_rate, drive_acc, lu, piv, lower,
         return SINGULAR, it, factorizations + 1, q, qd, np.zeros(sa.n), r, new_lu, new_piv, new_lower, res
     c = acceleration_offset(sa, q, qd, drive_acc, new_lu, new_piv, new_lower)
     return CONVERGED, it, factorizations + 1, q, qd, c, r, new_lu, new_piv, new_lower, res
+
+
+@njit(cache=True)
+def accelerations_at(sa, r, c, q, qd, inputs):
+    """Eq. (6): ``zdd = Mbar^{-1} Qbar`` and Mbar; ``ok`` False where Mbar is not positive definite."""
+    mbar, qbar = project(sa, r, c, applied_forces(sa, inputs, q, qd))
+    zdd, ok = cholesky_solve(mbar, qbar)
+    return zdd, mbar, ok
+
+
+@njit(cache=True)
+def jacobian_of_accelerations(sa, q, qd, c, r, lu, piv, lower, drive_rate, drive_acc, inputs, eps):
+    """``Mbar`` and the forward differences ``dzdd/dz``, ``dzdd/dw`` at a kinematic state
+    (:meth:`observer.filters.ekf.EKFObserver._jacobian_of_f`, step for step).
+
+    A z-column moves the configuration along R, ``q + eps R e_j``, and solves the velocity
+    and acceleration problems there (no position problem); a w-column keeps q, R and the
+    factorization. Returns ``mbar, dz, dw, ok``.
+    """
+    n, ni = sa.n, sa.iz.size
+    iz = sa.iz
+    w = np.empty(ni)
+    for k in range(ni):
+        w[k] = qd[iz[k]]
+    zdd0, mbar, ok = accelerations_at(sa, r, c, q, qd, inputs)
+    dz, dw = np.empty((ni, ni)), np.empty((ni, ni))
+    if not ok:
+        return mbar, dz, dw, False
+    flu, fpiv, flower = np.empty_like(lu), np.empty_like(piv), np.empty_like(lower)
+    zero = np.zeros(ni)
+    for j in range(ni):
+        moved = q + eps * r[:, j]
+        bad, r_m, qd_m = velocity_problem(sa, moved, w, drive_rate, flu, fpiv, flower)
+        if bad >= 0:
+            return mbar, dz, dw, False
+        c_m = acceleration_offset(sa, moved, qd_m, drive_acc, flu, fpiv, flower)
+        zdd, _, ok = accelerations_at(sa, r_m, c_m, moved, qd_m, inputs)
+        if not ok:
+            return mbar, dz, dw, False
+        dz[:, j] = (zdd - zdd0) / eps
+        e = w.copy()
+        e[j] = w[j] + eps
+        q_v, qd_v = moved_velocity(sa, q, qd, r, e, zero)
+        c_v = acceleration_offset(sa, q, qd_v, drive_acc, lu, piv, lower)
+        zdd, _, ok = accelerations_at(sa, r, c_v, q, qd_v, inputs)
+        if not ok:
+            return mbar, dz, dw, False
+        dw[:, j] = (zdd - zdd0) / eps
+    return mbar, dz, dw, True
