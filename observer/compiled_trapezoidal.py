@@ -51,8 +51,11 @@ def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
                 k1, k2, c1, c2, use_c2, d0, rkr, rcr,
                 has_first, f_q, f_qd, f_r, f_lu, f_piv, f_lower,
                 l_lu, l_piv, l_lower, has_last,
-                acc_tol, max_iter, contraction, pos_tol, pos_max_iter):
-    """One trapezoidal step (module docstring); see :func:`compiled_trapezoidal_step` for the results."""
+                acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta):
+    """One trapezoidal step (module docstring); see :func:`compiled_trapezoidal_step` for the results.
+
+    The last element of the result is the contraction Newton observed (-1: a single correction).
+    """
     ni = z_s.size
     m = d0.size
     eye = np.eye(ni)
@@ -75,7 +78,7 @@ def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
         lu_l, piv_l, ok = lu_factor(eye - matmul(k1, c2))
         if not ok:
             return (SINGULAR_TANGENT, counts, zp, zp, zp, zp) + empty_state + (l_lu, l_piv, l_lower, has_last,
-                                                                              np.zeros(0))
+                                                                              np.zeros(0), -1.0)
         e = lu_solve_matrix(lu_l, piv_l, k1c1 + 2.0 / dt * matmul(k1, c2))
     else:
         e = k1c1
@@ -91,6 +94,7 @@ def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     last_mbar = np.zeros((ni, ni))
     x = zp.copy()
     previous = np.inf
+    observed = -1.0
     converged = False
     for it in range(1, max_iter + 1):
         counts[5] = it
@@ -110,7 +114,7 @@ def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
             counts[4] += nfac
             if status != kk.CONVERGED:
                 code = POSITION_FAILED if status == kk.NOT_CONVERGED else SINGULAR_PHI
-                return (code, counts, x, x, x, x, q_t, qd_t, c_t, r_t, l_lu, l_piv, l_lower, has_last, pres)
+                return (code, counts, x, x, x, x, q_t, qd_t, c_t, r_t, l_lu, l_piv, l_lower, has_last, pres, observed)
             counts[3] += pit
             l_lu, l_piv, l_lower, has_last = lu_t, piv_t, lower_t, True
         dw = 2.0 / dt * w - what
@@ -126,23 +130,26 @@ def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
         lu, piv, ok = lu_factor(mbar + matmul(mbar, gain_part) + force_part)
         if not ok:
             return (SINGULAR_TANGENT, counts, x, x, x, x, last_q, last_qd, last_c, last_r, l_lu, l_piv, l_lower,
-                    has_last, np.zeros(0))
+                    has_last, np.zeros(0), observed)
         dx = lu_solve(lu, piv, -res)
         if not np.all(np.isfinite(dx)):
             break
         x = x + dx
         size = np.max(np.abs(dx) / tol)
-        rate = size / previous if it > 1 else 0.5
-        theta = min(rate, 0.5)
+        if it > 1:
+            observed = size / previous
+            theta = min(observed, 0.5)
+        else:
+            theta = first_theta
         if size * theta / (1.0 - theta) <= 1.0:
             converged = True
             break
-        if rate > contraction:
+        if it > 1 and observed > contraction:
             break
         previous = size
     if not converged:
         return (STALLED, counts, x, x, x, x, last_q, last_qd, last_c, last_r, l_lu, l_piv, l_lower, has_last,
-                np.zeros(0))
+                np.zeros(0), observed)
     # ---- the end of the step
     w, delta = _velocities(x, zhat, dt, k1, c1, c2, d0, use_c2, lu_l, piv_l)
     dw = 2.0 / dt * w - what
@@ -150,10 +157,10 @@ def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     c_new = kk.acceleration_offset(cs, q_new, qd_new, drive_acc, last_lu, last_piv, last_lower)
     if not (np.all(np.isfinite(q_new)) and np.all(np.isfinite(w))):
         return (NON_FINITE, counts, x, x, x, x, q_new, qd_new, c_new, last_r, l_lu, l_piv, l_lower, has_last,
-                np.zeros(0))
+                np.zeros(0), observed)
     zd = w - matvec(k1, delta) if m else w
     return (CONVERGED, counts, x, zd, w, dw, q_new, qd_new, c_new, last_r, l_lu, l_piv, l_lower, has_last,
-            np.concatenate((last_lu, last_piv.astype(np.float64), last_lower)))
+            np.concatenate((last_lu, last_piv.astype(np.float64), last_lower)), observed)
 
 
 def compiled_trapezoidal_step(
@@ -169,6 +176,7 @@ def compiled_trapezoidal_step(
     prediction: Prediction | None = None,
     predicted_state: KinematicState | None = None,
     step_label: str = "",
+    first_theta: float = 0.5,
 ) -> StepResult:
     """:func:`observer.trapezoidal.trapezoidal_step` in one compiled call (module docstring)."""
     k = kinematics
@@ -205,8 +213,8 @@ def compiled_trapezoidal_step(
             _m(correction.k1, ni, m), _m(correction.k2, ni, m), _m(correction.c1, m, ni), _m(c2, m, ni), use_c2,
             _f(correction.d0), _m(tangent.rkr, ni, ni), _m(tangent.rcr, ni, ni),
             has_first, *f_args, last.lu, last.piv, last.lower, isinstance(k._last_factor, BlockFactor),
-            float(acceleration_tol), int(max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter)
-        status, counts, z, zd, w, dw, q, qd, c, r, l_lu, l_piv, l_lower, has_last, extra = out
+            float(acceleration_tol), int(max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter, float(first_theta))
+        status, counts, z, zd, w, dw, q, qd, c, r, l_lu, l_piv, l_lower, has_last, extra, observed = out
         if has_last:
             k._last_factor = BlockFactor(k.compiled, l_lu, l_piv, l_lower)
         counts_total += counts
@@ -232,7 +240,8 @@ def compiled_trapezoidal_step(
     factor = BlockFactor(k.compiled, extra[:nlu].copy(), extra[nlu:nlu + npiv].astype(np.int64),
                          extra[nlu + npiv:].copy())
     state = KinematicState(t, q, qd, c, r, 0, factor)
-    return StepResult(t, state, z, zd, w, dw, total, int(counts_total[0]), int(counts_total[1]), tangent, refreshed)
+    return StepResult(t, state, z, zd, w, dw, total, int(counts_total[0]), int(counts_total[1]), tangent, refreshed,
+                      None if observed < 0.0 else float(observed))
 
 
 def warm_up_step(cs, q, qd, c, r, z, drive, inputs, factor: BlockFactor) -> None:
@@ -243,7 +252,7 @@ def warm_up_step(cs, q, qd, c, r, z, drive, inputs, factor: BlockFactor) -> None
     step_kernel(cs, 0.0, 1e-3, drive, drive, drive, inputs, q, qd, c, r, z, zeros, zeros, zeros, zeros, False,
                 no, no, np.zeros((0, ni)), np.zeros((0, ni)), False, np.zeros(0), eye, eye,
                 False, q, qd, r, factor.lu, factor.piv, factor.lower, factor.lu, factor.piv, factor.lower, False,
-                DEFAULT_ACCELERATION_TOL, 1, CONTRACTION_LIMIT, 1e-11, 1)
+                DEFAULT_ACCELERATION_TOL, 1, CONTRACTION_LIMIT, 1e-11, 1, 0.5)
 
 
 def _trial_state(k: CompiledMatrixR, start: StepStart, t: float, dt: float, correction: Correction,

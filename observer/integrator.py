@@ -33,7 +33,7 @@ import numpy as np
 from observer.natural.matrix_r import KinematicState, MatrixR
 from observer.trapezoidal import (  # noqa: F401  (re-exported: the integrator's vocabulary)
     DEFAULT_ACCELERATION_TOL, ROUNDOFF, Correction, NewtonError, StepResult, StepStart, TangentBlocks,
-    newton, position_tolerance, predict_positions, trapezoidal_step,
+    first_contraction, newton, position_tolerance, predict_positions, trapezoidal_step,
 )
 
 
@@ -89,6 +89,7 @@ class TrapezoidalIntegrator:
         self.zdd = self.kinematics.accelerations(self.state)
         self._stiffness = None
         self._zdd_previous: np.ndarray | None = None
+        self._newton_rate: float | None = None   # the last contraction Newton observed
 
     # -------------------------------------------------------------------------------
     def _stiffness_damping(self, state: KinematicState) -> TangentBlocks:
@@ -124,6 +125,8 @@ class TrapezoidalIntegrator:
         self.counters["residual_evaluations"] += result.residual_evaluations
         self.counters["tangent_factorizations"] += result.factorizations
         self._stiffness = result.tangent
+        if result.newton_rate is not None:
+            self._newton_rate = result.newton_rate
         self._zdd_previous = self.zdd
         self.t, self.z, self.zd, self.zdd, self.state = result.t, result.z, result.zd, result.dw, result.state
 
@@ -131,4 +134,5 @@ class TrapezoidalIntegrator:
         start = StepStart(self.t, self.state, self.z, self.zd, self.zd, self.zdd, self._zdd_previous)
         return trapezoidal_step(self.kinematics, start, t_new, self.dt, Correction.none(self.z.size),
                                 self._stiffness, self._stiffness_damping, self.acceleration_tol,
-                                self.max_iter, step_label=f" (step {self.counters['steps'] + 1})")
+                                self.max_iter, step_label=f" (step {self.counters['steps'] + 1})",
+                                first_theta=first_contraction(self._newton_rate))

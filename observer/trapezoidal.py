@@ -98,6 +98,31 @@ def predict_positions(z: np.ndarray, zd: np.ndarray, zdd: np.ndarray, zdd_previo
     return pred
 
 
+class NewtonResult(NamedTuple):
+    """What :func:`newton` returns: ``converged, n_iter, x`` and the contraction it observed."""
+
+    converged: bool
+    n_iter: int
+    x: np.ndarray
+    rate: float | None     # the last ratio of two corrections (None after a single correction)
+
+
+def first_contraction(rate: float | None) -> float:
+    """The contraction to assume at the first correction of a step, from the last one observed.
+
+    As Hairer and Wanner's RADAU5 does, the previous step's rate raised to the power 0.8,
+    here with the rate taken as at least 0.1 (the ratio of two corrections near rounding
+    says little of the next step's contraction): between 0.1^0.8 = 0.16 and 1/2, 1/2 without
+    one. A first correction then stops Newton when it is within about 5 tolerances. On the
+    car's first 8 s this took 1.11 instead of 1.21 iterations per step and left the model
+    3.9e-8 m from the exact trapezoidal solution, as the rule with 1/2 (3.8e-8 m); with a
+    floor of 1e-16, 1.00 iterations and 4.9e-7 m.
+    """
+    if rate is None:
+        return 0.5
+    return min(0.5, max(rate, 0.1) ** 0.8)
+
+
 def newton(
     residual: Callable[[np.ndarray], np.ndarray],
     solve: Callable[[np.ndarray], np.ndarray],
@@ -105,39 +130,46 @@ def newton(
     tol: float | np.ndarray,
     max_iter: int,
     contraction_limit: float = 0.5,
-) -> tuple[bool, int, np.ndarray]:
+    first_theta: float = 0.5,
+) -> NewtonResult:
     """Newton-Raphson with a given linear solve of the (approximate) tangent.
 
     With an approximate tangent the iteration contracts linearly, ``|e_k| ~ theta |e_{k-1}|``,
     so the error left after the correction ``dx_k`` is about ``theta / (1 - theta) |dx_k|``
     (Hairer and Wanner's stopping rule for simplified Newton), ``theta`` being the ratio
     of the last two corrections. Converged when that estimate is within ``tol`` in every
-    component (a scalar or one tolerance per component); after the first correction, whose
-    rate is unknown, ``theta = 1/2``, i.e. when the correction itself is within ``tol``
-    (which is also always enough: ``tol`` may be the roundoff floor, where corrections no
-    longer contract). Gives up early when a correction, measured in units of ``tol``, does
-    not shrink by ``contraction_limit`` (the tangent is then stale).
+    component (a scalar or one tolerance per component). After the first correction, whose
+    rate this step has not seen yet, ``theta = first_theta``: the caller's estimate from
+    its last step (:func:`first_contraction`), or 1/2, i.e. the correction itself within
+    ``tol`` (which is also always enough: ``tol`` may be the roundoff floor, where
+    corrections no longer contract). Gives up early when a correction, measured in units of
+    ``tol``, does not shrink by ``contraction_limit`` (the tangent is then stale).
 
     Returns
     -------
-    converged, n_iter, x
+    NewtonResult
+        ``converged, n_iter, x`` and the last observed rate.
     """
     x = x0.copy()
     previous = np.inf
+    observed = None
     for it in range(1, max_iter + 1):
         dx = solve(-residual(x))
         if not np.all(np.isfinite(dx)):
-            return False, it, x
+            return NewtonResult(False, it, x, observed)
         x = x + dx
         size = float(np.max(np.abs(dx) / tol))
-        rate = size / previous if it > 1 else 0.5
-        theta = min(rate, 0.5)
+        if it > 1:
+            observed = size / previous
+            theta = min(observed, 0.5)
+        else:
+            theta = first_theta
         if size * theta / (1.0 - theta) <= 1.0:
-            return True, it, x
-        if rate > contraction_limit:
-            return False, it, x
+            return NewtonResult(True, it, x, observed)
+        if it > 1 and observed > contraction_limit:
+            return NewtonResult(False, it, x, observed)
         previous = size
-    return False, max_iter, x
+    return NewtonResult(False, max_iter, x, observed)
 
 
 class Prediction(NamedTuple):
@@ -262,6 +294,7 @@ class StepResult:
     factorizations: int
     tangent: TangentBlocks      # the blocks used at the end (refreshed if Newton stalled)
     refreshed: bool
+    newton_rate: float | None = None   # the last contraction Newton observed (for the next step's first_theta)
 
 
 class StepEquations:
@@ -339,6 +372,7 @@ def trapezoidal_step(
     prediction: Prediction | None = None,
     predicted_state: KinematicState | None = None,
     step_label: str = "",
+    first_theta: float = 0.5,
 ) -> StepResult:
     """Solve Eq. (19) for ``z`` at ``t = t_n + dt`` (module docstring); nothing is mutated.
 
@@ -364,6 +398,9 @@ def trapezoidal_step(
         then reuses its configuration.
     step_label
         Added to the error message (e.g. the step number).
+    first_theta
+        Newton's contraction estimate at the first correction (:func:`first_contraction`
+        of the caller's last step).
 
     Raises
     ------
@@ -373,7 +410,8 @@ def trapezoidal_step(
     if isinstance(kinematics, CompiledMatrixR):     # the same step in one compiled call
         from observer.compiled_trapezoidal import compiled_trapezoidal_step
         return compiled_trapezoidal_step(kinematics, start, t, dt, correction, tangent, refresh_tangent,
-                                         acceleration_tol, max_iter, prediction, predicted_state, step_label)
+                                         acceleration_tol, max_iter, prediction, predicted_state, step_label,
+                                         first_theta)
     eqs = StepEquations(kinematics, start, t, dt, correction, prediction, predicted_state)
     pred = eqs.prediction
     tol = position_tolerance(acceleration_tol, dt, pred.z)
@@ -385,8 +423,8 @@ def trapezoidal_step(
             if refreshed:
                 break
             blocks, refreshed = refresh_tangent(eqs.trial(pred.z)[0]), True
-        converged, iterations, z = newton(eqs.residual, eqs.solver(blocks), pred.z, tol, max_iter,
-                                          contraction_limit=0.8)
+        converged, iterations, z, rate = newton(eqs.residual, eqs.solver(blocks), pred.z, tol, max_iter,
+                                                contraction_limit=0.8, first_theta=first_theta)
         total += iterations
         if converged:
             break
@@ -403,7 +441,7 @@ def trapezoidal_step(
         raise NewtonError(f"non-finite state at t = {t:.6f} s{step_label}")
     zd = w - correction.k1 @ delta if correction.channels else w
     return StepResult(t, state, z, zd, w, dw, total, eqs.residual_evaluations, eqs.factorizations, blocks,
-                      refreshed)
+                      refreshed, rate)
 
 
 def two_size_step(
@@ -416,6 +454,7 @@ def two_size_step(
     max_iter: int = 60,
     fd_step: float = 1e-7,
     step_label: str = "",
+    first_theta: float = 0.5,
 ) -> StepResult:
     """The 2 n_i formulation: the trapezoidal rule on both sets of Eq. (13), unknowns (z, w).
 
@@ -461,7 +500,8 @@ def two_size_step(
             dx[j] = fd_step
             jac[:, j] = (residual(x + dx) - r0) / fd_step
         count["factorizations"] += 1
-        converged, iterations, x = newton(residual, LUFactor(jac).solve, x, tol, max_iter, contraction_limit=0.8)
+        converged, iterations, x, rate = newton(residual, LUFactor(jac).solve, x, tol, max_iter, contraction_limit=0.8,
+                                                first_theta=first_theta)
         total += iterations
         if converged:
             break
@@ -473,4 +513,4 @@ def two_size_step(
         raise NewtonError(f"non-finite 2n_i state at t = {t:.6f} s{step_label}")
     zd = w - correction.k1 @ correction.delta(z, w) if correction.channels else w
     empty = TangentBlocks(np.zeros((ni, ni)), np.zeros((ni, ni)))
-    return StepResult(t, state, z, zd, w, dw, total, count["residuals"], count["factorizations"], empty, False)
+    return StepResult(t, state, z, zd, w, dw, total, count["residuals"], count["factorizations"], empty, False, rate)

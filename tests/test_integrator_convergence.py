@@ -79,7 +79,7 @@ def test_newton_stops_on_the_estimated_leftover_not_on_the_last_correction():
     exact = np.linalg.solve(a, b)
     tangent = np.linalg.inv(1.1 * a)          # e_{k+1} = (1 - 1/1.1) e_k: rate 0.0909
     tol = 1e-9
-    converged, iterations, x = newton(lambda x: a @ x - b, lambda r: tangent @ r, np.zeros(2), tol, 20)
+    converged, iterations, x, _ = newton(lambda x: a @ x - b, lambda r: tangent @ r, np.zeros(2), tol, 20)
     assert converged
     assert np.max(np.abs(x - exact)) < tol
     # the last correction was not yet within tol: the estimate allowed stopping earlier
@@ -92,5 +92,5 @@ def test_newton_stops_on_the_estimated_leftover_not_on_the_last_correction():
 
 def test_newton_gives_up_on_a_diverging_tangent():
     a = np.eye(2)
-    converged, iterations, _ = newton(lambda x: a @ x - 1.0, lambda r: -3.0 * r, np.zeros(2), 1e-9, 20)
+    converged, iterations, _, _ = newton(lambda x: a @ x - 1.0, lambda r: -3.0 * r, np.zeros(2), 1e-9, 20)
     assert not converged and iterations == 2

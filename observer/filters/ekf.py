@@ -85,8 +85,8 @@ from observer.sensors.measurement import (
     MeasurementPoint, Sensor, StackedMeasurement, check_sample, sensor_table, stack_measurement,
 )
 from observer.trapezoidal import (
-    DEFAULT_ACCELERATION_TOL, Correction, NewtonError, Prediction, StepResult, StepStart, trapezoidal_step,
-    two_size_step,
+    DEFAULT_ACCELERATION_TOL, Correction, NewtonError, Prediction, StepResult, StepStart, first_contraction,
+    trapezoidal_step, two_size_step,
 )
 
 __all__ = ["EKFObserver", "Estimate", "Linearization", "MeasurementError", "TwoSizeObserver"]
@@ -271,6 +271,7 @@ class EKFObserver:
         self.dw = self.kinematics.accelerations(self.state)
         self.zd = self.w.copy()
         self._dw_previous: np.ndarray | None = None
+        self._newton_rate: float | None = None   # the last contraction Newton observed (first_theta of the next)
         self._blocks = self._linearization(self.state)
 
     # ------------------------------------------------------------------ model pieces
@@ -539,7 +540,8 @@ class EKFObserver:
         """Solve Eq. (19) for z at ``t`` with the Kalman terms ``correction`` (none: predict-only)."""
         result = trapezoidal_step(self.kinematics, prior.start, t, self.dt, correction, self._blocks,
                                   self._linearization, self.acceleration_tol, self.max_iter, prior.prediction,
-                                  prior.state, step_label=f" (observer step {self.counters['steps'] + 1})")
+                                  prior.state, step_label=f" (observer step {self.counters['steps'] + 1})",
+                                  first_theta=first_contraction(self._newton_rate))
         self.counters["residual_evaluations"] += result.residual_evaluations
         return result
 
@@ -579,6 +581,8 @@ class EKFObserver:
         self._dw_previous = None if jumped else self.dw
         self.t, self.z, self.w, self.dw, self.zd, self.state = t, step.z, step.w, step.dw, step.zd, step.state
         self.p = p_new
+        if step.newton_rate is not None:
+            self._newton_rate = step.newton_rate
         if step.refreshed:
             self._blocks = step.tangent
         self.counters["steps"] += 1
@@ -597,10 +601,11 @@ class TwoSizeObserver(EKFObserver):
 
     def _step_impl(self, t: float, correction: Correction, prior: _Prior) -> StepResult:
         result = two_size_step(self.kinematics, prior.start, t, self.dt, correction, self.acceleration_tol,
-                               self.max_iter, self.fd_step, step_label=f" (observer step {self.counters['steps'] + 1})")
+                               self.max_iter, self.fd_step, step_label=f" (observer step {self.counters['steps'] + 1})",
+                               first_theta=first_contraction(self._newton_rate))
         self.counters["residual_evaluations"] += result.residual_evaluations
         return StepResult(result.t, result.state, result.z, result.zd, result.w, result.dw, result.iterations,
-                          result.residual_evaluations, result.factorizations, self._blocks, False)
+                          result.residual_evaluations, result.factorizations, self._blocks, False, result.newton_rate)
 
 
 def _bias_states(biases, sensors: Mapping[str, Sensor], first: int
