@@ -27,93 +27,33 @@ import numpy as np
 from numba import njit
 
 import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
+from observer.natural.compiled.dense_kernels import cholesky_lower, cholesky_solve_matrix, lower_solve
 
 
 @njit(cache=True)
-def _cholesky_solve(a, b):
-    """``A^{-1} B`` for symmetric positive-definite A (lower Cholesky factor); ``ok`` False if not SPD."""
-    n = a.shape[0]
-    low = np.zeros((n, n))
-    for j in range(n):
-        s = a[j, j]
-        for k in range(j):
-            s -= low[j, k] * low[j, k]
-        if not s > 0.0:
-            return b.copy(), False
-        d = math.sqrt(s)
-        low[j, j] = d
-        for i in range(j + 1, n):
-            s = a[i, j]
-            for k in range(j):
-                s -= low[i, k] * low[j, k]
-            low[i, j] = s / d
-    x = b.copy()
-    for col in range(b.shape[1]):
-        for i in range(n):
-            acc = x[i, col]
-            for k in range(i):
-                acc -= low[i, k] * x[k, col]
-            x[i, col] = acc / low[i, i]
-        for i in range(n - 1, -1, -1):
-            acc = x[i, col]
-            for k in range(i + 1, n):
-                acc -= low[k, i] * x[k, col]
-            x[i, col] = acc / low[i, i]
-    return x, True
-
-
-@njit(cache=True)
-def _cholesky_lower(a):
-    """Lower Cholesky factor of symmetric positive-definite A; ``ok`` False if it is not."""
-    n = a.shape[0]
-    low = np.zeros((n, n))
-    for j in range(n):
-        s = a[j, j]
-        for k in range(j):
-            s -= low[j, k] * low[j, k]
-        if not s > 0.0:
-            return low, False
-        d = math.sqrt(s)
-        low[j, j] = d
-        for i in range(j + 1, n):
-            s = a[i, j]
-            for k in range(j):
-                s -= low[i, k] * low[j, k]
-            low[i, j] = s / d
-    return low, True
-
-
-@njit(cache=True)
-def _lower_solve(low, b):
-    """``L^{-1} B`` for lower triangular L."""
-    x = b.copy()
-    n = low.shape[0]
-    for col in range(b.shape[1]):
-        for i in range(n):
-            acc = x[i, col]
-            for k in range(i):
-                acc -= low[i, k] * x[k, col]
-            x[i, col] = acc / low[i, i]
-    return x
+def _row_sum_bound(m):
+    """The largest absolute row sum, a bound on the spectral radius."""
+    bound = 0.0
+    for i in range(m.shape[0]):
+        row = 0.0
+        for j in range(m.shape[1]):
+            row += abs(m[i, j])
+        bound = max(bound, row)
+    return bound
 
 
 @njit(cache=True)
 def gain_step_radius(cpc, xi, limit):
     """Spectral radius of ``C P C^T Xi^{-1}`` (``cpc = C P C^T``), or a row-sum bound of it within ``limit``."""
-    low, ok = _cholesky_lower(xi)
+    low, ok = cholesky_lower(xi)
     if not ok:
         return np.inf
     # the row-sum bound of C K first, as the reference
-    ck = _cholesky_solve(xi, np.ascontiguousarray(cpc))[0].T     # (Xi^{-1} C P C^T)^T = C P C^T Xi^{-1}
-    bound = 0.0
-    for i in range(ck.shape[0]):
-        row = 0.0
-        for j in range(ck.shape[1]):
-            row += abs(ck[i, j])
-        bound = max(bound, row)
+    ck = cholesky_solve_matrix(xi, np.ascontiguousarray(cpc))[0].T     # (Xi^{-1} C P C^T)^T = C P C^T Xi^{-1}
+    bound = _row_sum_bound(ck)
     if bound <= limit or bound == 0.0:
         return bound
-    m = _lower_solve(low, np.ascontiguousarray(_lower_solve(low, np.ascontiguousarray(cpc)).T))
+    m = lower_solve(low, np.ascontiguousarray(lower_solve(low, np.ascontiguousarray(cpc)).T))
     return min(bound, np.max(np.abs(np.linalg.eigvalsh(_symmetric(m)))))
 
 
@@ -127,7 +67,7 @@ def measurement_flow(p, c, xi, tau):
     """Exact solution of ``dP/dt = -P C^T Xi^{-1} C P`` over ``tau``; ``ok`` False if S is not SPD."""
     pct = p @ c.T
     s = c @ pct + xi / tau
-    sol, ok = _cholesky_solve(s, np.ascontiguousarray(pct.T))
+    sol, ok = cholesky_solve_matrix(s, np.ascontiguousarray(pct.T))
     return _symmetric(p - pct @ sol), ok
 
 
@@ -136,12 +76,7 @@ def spectral_radius(m, limit):
     """``max |eig(m)|``, or its largest-row-sum bound where the bound is within ``limit``."""
     if m.size == 0:
         return 0.0
-    bound = 0.0
-    for i in range(m.shape[0]):
-        row = 0.0
-        for j in range(m.shape[1]):
-            row += abs(m[i, j])
-        bound = max(bound, row)
+    bound = _row_sum_bound(m)
     if bound <= limit or bound == 0.0:
         return bound
     return min(bound, np.max(np.abs(np.linalg.eigvals(m.astype(np.complex128)))))
@@ -170,7 +105,7 @@ def measurement_step(p, f, q_d, c, xi, delta, c2, use_c2, nz, dt, max_gain_step,
         p_new, ok = measurement_flow(q, c, xs, 0.5 * dt)
         if not ok:
             return p_new, gain, scale, False
-        kt, ok = _cholesky_solve(xs, np.ascontiguousarray(c @ p_new))
+        kt, ok = cholesky_solve_matrix(xs, np.ascontiguousarray(c @ p_new))
         if not ok:
             return p_new, gain, scale, False
         gain = np.ascontiguousarray(kt.T)

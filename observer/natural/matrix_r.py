@@ -175,12 +175,16 @@ class MatrixR:
         state.c[self.id] = self._solve(state.factor, -self.system.acceleration_term(state.q, state.qd, state.t))
         return state
 
+    def applied_forces(self, q: np.ndarray, qd: np.ndarray, t: float) -> np.ndarray:
+        """``Q(q, qd, t)`` of the system's force elements."""
+        return self.system.applied_forces(q, qd, t)
+
     def projected(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (6): ``Mbar = R^T M R`` and ``Qbar = R^T (Q - M c)``."""
         m = self.system.mass
         mr = m @ state.r
         mbar = state.r.T @ mr
-        qbar = state.r.T @ (self.system.applied_forces(state.q, state.qd, state.t) - m @ state.c)
+        qbar = state.r.T @ (self.applied_forces(state.q, state.qd, state.t) - m @ state.c)
         return mbar, qbar
 
     def projected_stiffness_damping(self, state: KinematicState, eps: float = 1e-7) -> tuple[np.ndarray, ...]:
@@ -190,15 +194,14 @@ class MatrixR:
         (one force evaluation per independent coordinate and per matrix), as Eqs. (10)
         and (20) need them.
         """
-        system = self.system
         q, qd, r, t = state.q, state.qd, state.r, state.t
-        q0 = system.applied_forces(q, qd, t)
+        q0 = self.applied_forces(q, qd, t)
         kr = np.empty_like(r)
         cr = np.empty_like(r)
         for j in range(r.shape[1]):
-            kr[:, j] = -(system.applied_forces(q + eps * r[:, j], qd, t) - q0) / eps
-            cr[:, j] = -(system.applied_forces(q, qd + eps * r[:, j], t) - q0) / eps
-        return r.T @ system.mass @ r, r.T @ kr, r.T @ cr
+            kr[:, j] = -(self.applied_forces(q + eps * r[:, j], qd, t) - q0) / eps
+            cr[:, j] = -(self.applied_forces(q, qd + eps * r[:, j], t) - q0) / eps
+        return r.T @ self.system.mass @ r, r.T @ kr, r.T @ cr
 
     def accelerations(self, state: KinematicState) -> np.ndarray:
         """Eq. (6): ``zdd = Mbar^{-1} Qbar``; a singular Mbar raises."""

@@ -29,25 +29,23 @@ from numba import njit
 
 
 @njit(cache=True)
-def expression_value(ex, e, q, out):
-    """``out = sum_t coef[t] q[start[t]:start[t]+3] + const[e]`` (:class:`~observer.natural.compiled.layout.Expressions`)."""
-    out[0], out[1], out[2] = ex.const[e, 0], ex.const[e, 1], ex.const[e, 2]
-    for t in range(ex.ptr[e], ex.ptr[e + 1]):
-        s, c = ex.start[t], ex.coef[t]
-        out[0] += c * q[s]
-        out[1] += c * q[s + 1]
-        out[2] += c * q[s + 2]
-
-
-@njit(cache=True)
 def expression_rate(ex, e, qd, out):
-    """The time derivative of expression e for the velocities qd (no constant)."""
+    """``out = sum_t coef[t] qd[start[t]:start[t]+3]``: expression e's time derivative (no constant)."""
     out[0] = out[1] = out[2] = 0.0
     for t in range(ex.ptr[e], ex.ptr[e + 1]):
         s, c = ex.start[t], ex.coef[t]
         out[0] += c * qd[s]
         out[1] += c * qd[s + 1]
         out[2] += c * qd[s + 2]
+
+
+@njit(cache=True)
+def expression_value(ex, e, q, out):
+    """``out = sum_t coef[t] q[start[t]:start[t]+3] + const[e]`` (:class:`~observer.natural.compiled.layout.Expressions`)."""
+    expression_rate(ex, e, q, out)
+    out[0] += ex.const[e, 0]
+    out[1] += ex.const[e, 1]
+    out[2] += ex.const[e, 2]
 
 
 @njit(cache=True)

@@ -77,35 +77,62 @@ def lu_solve_matrix(lu, piv, b):
 
 
 @njit(cache=True)
-def cholesky_solve(a, b):
-    """``A^{-1} b`` for symmetric positive-definite A (upper Cholesky factor); returns ``x, ok``."""
+def cholesky_lower(a):
+    """Lower Cholesky factor of symmetric positive-definite A; ``ok`` False if it is not."""
     n = a.shape[0]
-    u = np.zeros((n, n))
+    low = np.zeros((n, n))
     for j in range(n):
         s = a[j, j]
         for k in range(j):
-            s -= u[k, j] * u[k, j]
+            s -= low[j, k] * low[j, k]
         if not s > 0.0:
-            return np.zeros(n), False
+            return low, False
         d = math.sqrt(s)
-        u[j, j] = d
+        low[j, j] = d
         for i in range(j + 1, n):
-            s = a[j, i]
+            s = a[i, j]
             for k in range(j):
-                s -= u[k, j] * u[k, i]
-            u[j, i] = s / d
-    x = b.copy()
-    for i in range(n):          # U^T y = b
-        acc = x[i]
-        for k in range(i):
-            acc -= u[k, i] * x[k]
-        x[i] = acc / u[i, i]
-    for i in range(n - 1, -1, -1):   # U x = y
-        acc = x[i]
-        for k in range(i + 1, n):
-            acc -= u[i, k] * x[k]
-        x[i] = acc / u[i, i]
+                s -= low[i, k] * low[j, k]
+            low[i, j] = s / d
+    return low, True
+
+
+@njit(cache=True)
+def cholesky_solve_matrix(a, b):
+    """``A^{-1} B`` for symmetric positive-definite A; ``ok`` False if it is not."""
+    low, ok = cholesky_lower(a)
+    if not ok:
+        return b.copy(), False
+    x = lower_solve(low, b)
+    n = low.shape[0]
+    for col in range(b.shape[1]):       # L^T x = y
+        for i in range(n - 1, -1, -1):
+            acc = x[i, col]
+            for k in range(i + 1, n):
+                acc -= low[k, i] * x[k, col]
+            x[i, col] = acc / low[i, i]
     return x, True
+
+
+@njit(cache=True)
+def lower_solve(low, b):
+    """``L^{-1} B`` for lower triangular L."""
+    x = b.copy()
+    n = low.shape[0]
+    for col in range(b.shape[1]):
+        for i in range(n):
+            acc = x[i, col]
+            for k in range(i):
+                acc -= low[i, k] * x[k, col]
+            x[i, col] = acc / low[i, i]
+    return x
+
+
+@njit(cache=True)
+def cholesky_solve(a, b):
+    """``A^{-1} b`` for symmetric positive-definite A and a vector b; returns ``x, ok``."""
+    x, ok = cholesky_solve_matrix(a, np.ascontiguousarray(b).reshape(b.size, 1))
+    return x.ravel(), ok
 
 
 @njit(cache=True)

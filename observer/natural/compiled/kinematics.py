@@ -198,17 +198,6 @@ class CompiledMatrixR(MatrixR):
             raise np.linalg.LinAlgError(f"Phi_d singular or Mbar not positive definite near t = {state.t:.6f} s")
         return mbar, dz, dw
 
-    def projected_stiffness_damping(self, state: KinematicState, eps: float = 1e-7) -> tuple[np.ndarray, ...]:
-        """As :meth:`MatrixR.projected_stiffness_damping`, with the compiled forces."""
-        q, qd, r, t = state.q, state.qd, state.r, state.t
-        q0 = self.applied_forces(q, qd, t)
-        kr = np.empty_like(r)
-        cr = np.empty_like(r)
-        for j in range(r.shape[1]):
-            kr[:, j] = -(self.applied_forces(q + eps * r[:, j], qd, t) - q0) / eps
-            cr[:, j] = -(self.applied_forces(q, qd + eps * r[:, j], t) - q0) / eps
-        return r.T @ self.system.mass @ r, r.T @ kr, r.T @ cr
-
 
 def compiled_kinematics(kinematics: MatrixR) -> MatrixR:
     """The compiled counterpart of ``kinematics``, or ``kinematics`` itself with a
