@@ -20,7 +20,8 @@ evaluation per independent coordinate and per matrix). The paper's ``M dR/dt`` t
 Eq. (20) is omitted: it only changes the convergence rate, not the solution. The tangent
 is reused over steps (modified Newton) and refreshed when an iteration contracts poorly.
 
-The step itself is :func:`observer.trapezoidal.trapezoidal_step` with no Kalman terms;
+The step itself is :func:`observer.trapezoidal.trapezoidal_step` with no Kalman terms
+(:func:`observer.compiled_trapezoidal.compiled_trapezoidal_step` for compiled kinematics);
 this class keeps the state between steps and the counters.
 """
 
@@ -30,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from observer.compiled_trapezoidal import step_function
 from observer.natural.matrix_r import KinematicState, MatrixR
 from observer.trapezoidal import (  # noqa: F401  (re-exported: the integrator's vocabulary)
     DEFAULT_ACCELERATION_TOL, ROUNDOFF, Correction, NewtonError, StepResult, StepStart, TangentBlocks,
@@ -132,7 +134,8 @@ class TrapezoidalIntegrator:
 
     def _step_impl(self, t_new: float) -> StepResult:
         start = StepStart(self.t, self.state, self.z, self.zd, self.zd, self.zdd, self._zdd_previous)
-        return trapezoidal_step(self.kinematics, start, t_new, self.dt, Correction.none(self.z.size),
-                                self._stiffness, self._stiffness_damping, self.acceleration_tol,
-                                self.max_iter, step_label=f" (step {self.counters['steps'] + 1})",
-                                first_theta=first_contraction(self._newton_rate))
+        step = step_function(self.kinematics)     # the compiled step on the compiled path
+        return step(self.kinematics, start, t_new, self.dt, Correction.none(self.z.size), self._stiffness,
+                    self._stiffness_damping, self.acceleration_tol, self.max_iter,
+                    step_label=f" (step {self.counters['steps'] + 1})",
+                    first_theta=first_contraction(self._newton_rate))

@@ -49,7 +49,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from observer.natural.compiled.kinematics import CompiledMatrixR
 from observer.natural.dense_solvers import LUFactor
 from observer.natural.matrix_r import KinematicState, MatrixR
 
@@ -65,6 +64,10 @@ ROUNDOFF = 16.0 * np.finfo(float).eps
 #: millionth of g or less on the car's bodies, and below the trapezoidal rule's own error
 #: at 0.25 ms on the four-bar (tests/test_integrator_convergence.py)
 DEFAULT_ACCELERATION_TOL = 1e-4
+
+#: a step's Newton gives up (and refreshes its tangent once) when a correction, in units of
+#: the tolerance, shrinks by less than this
+STEP_CONTRACTION_LIMIT = 0.8
 
 
 def position_tolerance(acceleration_tol: float, dt: float, z: np.ndarray) -> np.ndarray:
@@ -407,11 +410,6 @@ def trapezoidal_step(
     NewtonError
         Not converged with a refreshed tangent either, or a non-finite state; names t.
     """
-    if isinstance(kinematics, CompiledMatrixR):     # the same step in one compiled call
-        from observer.compiled_trapezoidal import compiled_trapezoidal_step
-        return compiled_trapezoidal_step(kinematics, start, t, dt, correction, tangent, refresh_tangent,
-                                         acceleration_tol, max_iter, prediction, predicted_state, step_label,
-                                         first_theta)
     eqs = StepEquations(kinematics, start, t, dt, correction, prediction, predicted_state)
     pred = eqs.prediction
     tol = position_tolerance(acceleration_tol, dt, pred.z)
@@ -424,7 +422,7 @@ def trapezoidal_step(
                 break
             blocks, refreshed = refresh_tangent(eqs.trial(pred.z)[0]), True
         converged, iterations, z, rate = newton(eqs.residual, eqs.solver(blocks), pred.z, tol, max_iter,
-                                                contraction_limit=0.8, first_theta=first_theta)
+                                                contraction_limit=STEP_CONTRACTION_LIMIT, first_theta=first_theta)
         total += iterations
         if converged:
             break
@@ -500,7 +498,8 @@ def two_size_step(
             dx[j] = fd_step
             jac[:, j] = (residual(x + dx) - r0) / fd_step
         count["factorizations"] += 1
-        converged, iterations, x, rate = newton(residual, LUFactor(jac).solve, x, tol, max_iter, contraction_limit=0.8,
+        converged, iterations, x, rate = newton(residual, LUFactor(jac).solve, x, tol, max_iter,
+                                                contraction_limit=STEP_CONTRACTION_LIMIT,
                                                 first_theta=first_theta)
         total += iterations
         if converged:

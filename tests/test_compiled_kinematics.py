@@ -123,6 +123,15 @@ def test_pendulum_equal_reference():
         assert rel(fast.accelerations(s_fast), ref.accelerations(s_ref)) < 1e-10
 
 
+def test_step_kernel_constants_are_the_reference_ones():
+    from observer import trapezoidal
+    from observer.natural.compiled import step_kernel
+
+    assert step_kernel.ROUNDOFF == trapezoidal.ROUNDOFF
+    assert step_kernel.DEFAULT_ACCELERATION_TOL == trapezoidal.DEFAULT_ACCELERATION_TOL
+    assert step_kernel.CONTRACTION_LIMIT == trapezoidal.STEP_CONTRACTION_LIMIT
+
+
 def test_redundant_system_falls_back_with_warning():
     mech = four_bar()
     with pytest.warns(CompiledPathWarning, match="redundant"):

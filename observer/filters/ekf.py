@@ -75,6 +75,7 @@ from observer.filters.filter_interface import (
 from observer.filters.riccati import (
     LyapunovTransition, check_covariance, check_positive_semidefinite, kalman_gain, riccati_step,
 )
+from observer.compiled_trapezoidal import step_function
 from observer.filters.riccati_kernels import measurement_step
 from observer.filters.state_layout import StateLayout
 from observer.natural.compiled.kinematics import CompiledMatrixR
@@ -86,7 +87,7 @@ from observer.sensors.measurement import (
 )
 from observer.trapezoidal import (
     DEFAULT_ACCELERATION_TOL, Correction, NewtonError, Prediction, StepResult, StepStart, first_contraction,
-    trapezoidal_step, two_size_step,
+    two_size_step,
 )
 
 __all__ = ["EKFObserver", "Estimate", "Linearization", "MeasurementError", "TwoSizeObserver"]
@@ -538,10 +539,11 @@ class EKFObserver:
 
     def _step_impl(self, t: float, correction: Correction, prior: _Prior) -> StepResult:
         """Solve Eq. (19) for z at ``t`` with the Kalman terms ``correction`` (none: predict-only)."""
-        result = trapezoidal_step(self.kinematics, prior.start, t, self.dt, correction, self._blocks,
-                                  self._linearization, self.acceleration_tol, self.max_iter, prior.prediction,
-                                  prior.state, step_label=f" (observer step {self.counters['steps'] + 1})",
-                                  first_theta=first_contraction(self._newton_rate))
+        step = step_function(self.kinematics)     # the compiled step on the compiled path
+        result = step(self.kinematics, prior.start, t, self.dt, correction, self._blocks, self._linearization,
+                      self.acceleration_tol, self.max_iter, prior.prediction, prior.state,
+                      step_label=f" (observer step {self.counters['steps'] + 1})",
+                      first_theta=first_contraction(self._newton_rate))
         self.counters["residual_evaluations"] += result.residual_evaluations
         return result
 

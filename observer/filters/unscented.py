@@ -81,6 +81,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from filterpy.kalman import unscented_transform
 from scipy.linalg import block_diag as la_block_diag
 
+from observer.compiled_trapezoidal import step_function
 from observer.filters.filter_interface import Estimate, InnovationGate, MeasurementError, check_time, innovation, one_blas_thread
 from observer.filters.riccati import CovarianceError, check_covariance
 from observer.filters.state_layout import StateLayout
@@ -90,7 +91,7 @@ from observer.sensors.measurement import (
     MeasurementPoint, Sensor, check_sample, sensor_output, sensor_table,
 )
 from observer.trapezoidal import (
-    DEFAULT_ACCELERATION_TOL, Correction, NewtonError, StepStart, TangentBlocks, trapezoidal_step,
+    DEFAULT_ACCELERATION_TOL, Correction, NewtonError, StepStart, TangentBlocks,
 )
 
 
@@ -261,7 +262,7 @@ class UnscentedObserver:
         try:
             state = k.kinematics(self._q_seed, z, w, t)      # Eqs. (3)-(4), seeded at the estimate
             start = StepStart(t, state, state.q[k.iz], w, w, k.accelerations(state))   # Eq. (6)
-            result = trapezoidal_step(k, start, t + dt, dt, Correction.none(lay.n_z), self._tangent,
+            result = step_function(k)(k, start, t + dt, dt, Correction.none(lay.n_z), self._tangent,
                                       self._refresh_tangent, self.acceleration_tol, self.max_iter)
         except (PositionProblemError, NewtonError, np.linalg.LinAlgError) as exc:
             raise SigmaPointError(self._sigma_message(index, t, z, w, str(exc))) from exc

@@ -15,6 +15,7 @@ import numpy as np
 
 from observer.natural.compiled import kinematic_kernels as kk
 from observer.natural.compiled.force_kernels import applied_forces
+from observer.natural.compiled.step_kernel import warm_up_step
 from observer.natural.compiled.layout import (
     CompiledSystem, ForceArrays, SystemArrays, UnsupportedSystemError, compiled_system, force_arrays, system_arrays,
 )
@@ -74,8 +75,6 @@ class CompiledMatrixR(MatrixR):
     def warm_up(self) -> None:
         """Run every kernel once at the design configuration (zero inputs), so that numba
         compiles them (or loads them from its cache) now and not inside a timed step."""
-        from observer.compiled_trapezoidal import warm_up_step
-
         a = self.arrays
         q0 = self.system.coordinates.initial_vector()
         z0, zd0 = q0[a.iz], np.zeros(a.iz.size)
