@@ -513,7 +513,8 @@ class EKFObserver:
         if isinstance(self.kinematics, CompiledMatrixR):     # the same steps in one compiled call
             c2 = np.zeros((meas.size, lay.n_z)) if meas.c2 is None else meas.c2
             p_new, gain, scale, ok = measurement_step(
-                self.p, blocks.transition.f, blocks.transition.q_d, np.ascontiguousarray(c), np.ascontiguousarray(xi),
+                np.ascontiguousarray(self.p), np.ascontiguousarray(blocks.transition.f),
+                np.ascontiguousarray(blocks.transition.q_d), np.ascontiguousarray(c), np.ascontiguousarray(xi),
                 np.ascontiguousarray(delta, dtype=float), np.ascontiguousarray(c2, dtype=float), meas.c2 is not None,
                 lay.n_z, self.dt, self.max_gain_step, self.max_correction_rate, self.max_correction_acceleration,
                 self.max_velocity_coupling)

@@ -59,13 +59,13 @@ def gain_step_radius(cpc, xi, limit):
 
 @njit(cache=True)
 def _symmetric(m):
-    return 0.5 * (m + m.T)
+    return np.ascontiguousarray(0.5 * (m + m.T))
 
 
 @njit(cache=True)
 def measurement_flow(p, c, xi, tau):
     """Exact solution of ``dP/dt = -P C^T Xi^{-1} C P`` over ``tau``; ``ok`` False if S is not SPD."""
-    pct = p @ c.T
+    pct = p @ np.ascontiguousarray(c.T)
     s = c @ pct + xi / tau
     sol, ok = cholesky_solve_matrix(s, np.ascontiguousarray(pct.T))
     return _symmetric(p - pct @ sol), ok
@@ -96,12 +96,13 @@ def measurement_step(p, f, q_d, c, xi, delta, c2, use_c2, nz, dt, max_gain_step,
     """
     scale = 1.0
     p_new, gain = p.copy(), np.zeros((p.shape[0], c.shape[0]))
+    ft = np.ascontiguousarray(f.T)
     for attempt in range(4):
         xs = xi / scale
         q, ok = measurement_flow(p, c, xs, 0.5 * dt)
         if not ok:
             return p_new, gain, scale, False
-        q = _symmetric(f @ q @ f.T + q_d)
+        q = _symmetric(f @ q @ ft + q_d)
         p_new, ok = measurement_flow(q, c, xs, 0.5 * dt)
         if not ok:
             return p_new, gain, scale, False
@@ -109,7 +110,7 @@ def measurement_step(p, f, q_d, c, xi, delta, c2, use_c2, nz, dt, max_gain_step,
         if not ok:
             return p_new, gain, scale, False
         gain = np.ascontiguousarray(kt.T)
-        kz, kw = gain[:nz], gain[nz:2 * nz]
+        kz, kw = np.ascontiguousarray(gain[:nz]), np.ascontiguousarray(gain[nz:2 * nz])
         cpc = c @ p_new @ c.T
         excess = max(dt * gain_step_radius(cpc, xs, max_gain_step / dt) / max_gain_step,
                      np.max(np.abs(kz @ delta)) / max_rate if delta.size else 0.0,
