@@ -213,3 +213,15 @@ def test_esc_observer_equal_reference(model_truth):
     assert fast.counters == ref.counters
     assert np.max(np.abs(fast.z - ref.z)) < 1e-8 and np.max(np.abs(fast.w - ref.w)) < 1e-8
     assert np.max(np.abs(fast.state_std - ref.state_std)) < 1e-10
+
+
+def test_inputs_set_anew_for_the_same_instant_are_seen(car_pair):
+    """An input set again for the same t (a corrected sample) reaches the compiled force
+    kernels as it reaches the reference's force elements."""
+    car, fast = car_pair
+    q0 = car.system.coordinates.initial_vector()
+    state = car.kinematics.kinematics(q0, q0[car.kinematics.iz], np.zeros(car.kinematics.n_independent), 0.0)
+    for torque in (100.0, 250.0):
+        car.inputs.set(InputSample(0.0, 0.0, 0.0, 0.0, torque))
+        reference = car.system.applied_forces_one_by_one(state.q, state.qd, 0.0)
+        assert rel(fast.applied_forces(state.q, state.qd, 0.0), reference) < 1e-12

@@ -14,11 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from observer.natural.compiled import kinematic_kernels as kk
+from observer.natural.compiled.constraint_kernels import solve_blocks
 from observer.natural.compiled.force_kernels import applied_forces
-from observer.natural.compiled.step_kernel import warm_up_step
 from observer.natural.compiled.layout import (
     CompiledSystem, ForceArrays, SystemArrays, UnsupportedSystemError, compiled_system, force_arrays, system_arrays,
 )
+from observer.natural.compiled.step_kernel import warm_up_step
 from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
 
 
@@ -45,7 +46,6 @@ class BlockFactor:
             raise ValueError(f"right-hand side of shape {b.shape} for a Phi_d of size {self.piv.size}")
         b2 = np.ascontiguousarray(b.reshape(b.shape[0], -1))
         out = np.empty_like(b2)
-        from observer.natural.compiled.constraint_kernels import solve_blocks
         solve_blocks(self.system, self.lu, self.piv, self.lower, b2, out)
         return out.reshape(b.shape)
 
@@ -92,16 +92,21 @@ class CompiledMatrixR(MatrixR):
 
     # ---------------------------------------------------------------- time inputs
     def _inputs_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The drivers' ``f, df/dt, d2f/dt2`` and the force elements' inputs at t (once per t)."""
+        """The drivers' ``f, df/dt, d2f/dt2`` and the force elements' inputs at t.
+
+        The drivers are read once per distinct t, as the reference's constraints read them
+        (:meth:`~observer.natural.constraints.QuadraticConstraints._drive`); the force
+        elements' inputs at every call, as the reference's elements do (inputs set anew for
+        the same instant are seen).
+        """
         if t != self._time_key:
             quad = self.system.quadratic
             rows = self.arrays.driver_rows
-            self._time_values = (np.ascontiguousarray(quad._drive(t, 0)[rows]),
-                                 np.ascontiguousarray(quad._drive(t, 1)[rows]),
-                                 np.ascontiguousarray(quad._drive(t, 2)[rows]),
-                                 self.forces.inputs(t))
+            self._drive_values = (np.ascontiguousarray(quad._drive(t, 0)[rows]),
+                                  np.ascontiguousarray(quad._drive(t, 1)[rows]),
+                                  np.ascontiguousarray(quad._drive(t, 2)[rows]))
             self._time_key = t
-        return self._time_values
+        return (*self._drive_values, self.forces.inputs(t))
 
     # ---------------------------------------------------------------- linear algebra
     @staticmethod
