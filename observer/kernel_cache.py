@@ -32,6 +32,7 @@ KERNEL_SOURCES = (
     _OBSERVER / "filters" / "riccati_kernels.py",
     _OBSERVER / "car" / "tire_kernel.py",
     _OBSERVER / "kernel_cache.py",
+    _OBSERVER / "natural" / "newton_rule.py",
     _VEHICLE / "tire.py",
 )
 

@@ -51,6 +51,7 @@ import numpy as np
 
 from observer.natural.dense_solvers import LUFactor
 from observer.natural.matrix_r import KinematicState, MatrixR
+from observer.natural.newton_rule import CONTINUE, CONVERGED, newton_verdict
 
 
 class NewtonError(RuntimeError):
@@ -116,10 +117,9 @@ def first_contraction(rate: float | None) -> float:
     As Hairer and Wanner's RADAU5 does, the previous step's rate raised to the power 0.8,
     here with the rate taken as at least 0.1 (the ratio of two corrections near rounding
     says little of the next step's contraction): between 0.1^0.8 = 0.16 and 1/2, 1/2 without
-    one. A first correction then stops Newton when it is within about 5 tolerances. On the
-    car's first 8 s this took 1.11 instead of 1.21 iterations per step and left the model
-    3.9e-8 m from the exact trapezoidal solution, as the rule with 1/2 (3.8e-8 m); with a
-    floor of 1e-16, 1.00 iterations and 4.9e-7 m.
+    one. A first correction then stops Newton when it is within about 5 tolerances; on the
+    car this keeps the model on the solution at a 10^4 times smaller tolerance
+    (tests/test_integrator_convergence.py).
     """
     if rate is None:
         return 0.5
@@ -139,9 +139,9 @@ def newton(
 
     With an approximate tangent the iteration contracts linearly, ``|e_k| ~ theta |e_{k-1}|``,
     so the error left after the correction ``dx_k`` is about ``theta / (1 - theta) |dx_k|``
-    (Hairer and Wanner's stopping rule for simplified Newton), ``theta`` being the ratio
-    of the last two corrections. Converged when that estimate is within ``tol`` in every
-    component (a scalar or one tolerance per component). After the first correction, whose
+    (Hairer and Wanner's stopping rule for simplified Newton, :func:`~observer.natural.newton_rule.newton_verdict`),
+    ``theta`` being the ratio of the last two corrections. Converged when that estimate is
+    within ``tol`` in every component (a scalar or one tolerance per component). After the first correction, whose
     rate this step has not seen yet, ``theta = first_theta``: the caller's estimate from
     its last step (:func:`first_contraction`), or 1/2, i.e. the correction itself within
     ``tol`` (which is also always enough: ``tol`` may be the roundoff floor, where
@@ -162,15 +162,11 @@ def newton(
             return NewtonResult(False, it, x, observed)
         x = x + dx
         size = float(np.max(np.abs(dx) / tol))
-        if it > 1:
-            observed = size / previous
-            theta = min(observed, 0.5)
-        else:
-            theta = first_theta
-        if size * theta / (1.0 - theta) <= 1.0:
-            return NewtonResult(True, it, x, observed)
-        if it > 1 and observed > contraction_limit:
-            return NewtonResult(False, it, x, observed)
+        verdict, rate = newton_verdict(it, size, previous, first_theta, contraction_limit)
+        if rate >= 0.0:
+            observed = rate
+        if verdict != CONTINUE:
+            return NewtonResult(verdict == CONVERGED, it, x, observed)
         previous = size
     return NewtonResult(False, max_iter, x, observed)
 

@@ -15,9 +15,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from observer.natural import newton_rule
 from observer.natural.compiled import kinematic_kernels as kk
 from observer.natural.compiled.dense_kernels import lu_factor, lu_solve, lu_solve_matrix, matmul, matvec
 from observer.natural.compiled.force_kernels import applied_forces
+
+# the reference's stopping rule, compiled from its own source (cached as part of step_kernel)
+_newton_verdict = njit(newton_rule.newton_verdict)
 
 #: a position correction below ROUNDOFF |z| is rounding noise (observer.trapezoidal.ROUNDOFF)
 ROUNDOFF = 16.0 * np.finfo(float).eps
@@ -100,8 +104,7 @@ def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
         counts[0] += 1
         w, delta = _velocities(x, zhat, dt, k1, c1, c2, d0, use_c2, lu_l, piv_l)
         if has_first and np.array_equal(x, zp):
-            q_t, qd_t = kk.moved_velocity(cs, f_q, f_qd, f_r, w, np.zeros(ni))
-            q_t = f_q.copy()
+            q_t, qd_t = kk.moved_velocity(cs, f_q, f_qd, f_r, w, np.zeros(ni))   # q_t = f_q (dz = 0)
             c_t = kk.acceleration_offset(cs, q_t, qd_t, drive_acc, f_lu, f_piv, f_lower)
             r_t, lu_t, piv_t, lower_t = f_r, f_lu, f_piv, f_lower
         else:
@@ -134,15 +137,13 @@ def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
             break
         x = x + dx
         size = np.max(np.abs(dx) / tol)
-        if it > 1:
-            observed = size / previous
-            theta = min(observed, 0.5)
-        else:
-            theta = first_theta
-        if size * theta / (1.0 - theta) <= 1.0:
+        verdict, rate = _newton_verdict(it, size, previous, first_theta, contraction)
+        if rate >= 0.0:
+            observed = rate
+        if verdict == newton_rule.CONVERGED:
             converged = True
             break
-        if it > 1 and observed > contraction:
+        if verdict == newton_rule.STALLED:
             break
         previous = size
     if not converged:
