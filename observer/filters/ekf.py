@@ -22,7 +22,8 @@ of the channels used and ``K`` has one column per used channel. The gain
 covariance is ``R_d``, comes from the Riccati equation (:mod:`observer.filters.riccati`)
 with the state matrix A, Eq. (9), by forward differences of f through the kinematics
 (default), or as the paper's approximation Eq. (10) (``jacobian="eq10"``), refreshed every
-``refresh_every`` steps; the tangent of Eq. (20) is built from the same blocks.
+``refresh_every`` steps, its work spread over ``refresh_spread`` updates
+(:mod:`observer.filters.refresh_in_parts`); the tangent of Eq. (20) is built from the same blocks.
 
 :class:`TwoSizeObserver` is the formulation of the paper's earlier works: the trapezoidal
 rule on both sets of Eq. (13), a Newton-Raphson of size 2 n_i. It gives the same
@@ -76,6 +77,7 @@ from observer.filters.riccati import (
     LyapunovTransition, check_covariance, check_positive_semidefinite, kalman_gain, riccati_step,
 )
 from observer.compiled_trapezoidal import step_function
+from observer.filters.refresh_in_parts import RefreshInParts
 from observer.filters.riccati_kernels import measurement_step
 from observer.filters.state_layout import StateLayout
 from observer.natural.compiled.kinematics import CompiledMatrixR
@@ -165,6 +167,15 @@ class EKFObserver:
         whose Newton-Raphson stalls refreshes at once. On the car's first 2 s, 20 instead of
         10 costs 10 % more Newton iterations and 12 % less CPU, and moves the estimate by
         less than 1e-4 m from one linearized at every step.
+    refresh_spread
+        Updates each periodic refresh is spread over
+        (:mod:`observer.filters.refresh_in_parts`): the forward-difference columns of A in
+        equal shares over the first ``refresh_spread - 1``, each at its update's state, then
+        A and its P flow; the new linearization is used from the step after the last part.
+        1: the whole refresh at the refresh step. A refresh costs several updates' work, so
+        at one update it is a latency spike; spread, it adds a fraction to each. With
+        ``jacobian="eq10"`` the refresh is one part (Eq. 10 has no columns to share out).
+        None (default): ``min(8, refresh_every)``.
     gate
         The per-channel chi-square gate on the innovations.
     max_gain_step
@@ -223,6 +234,7 @@ class EKFObserver:
     fd_step: float = 1e-7
     jacobian: str = "finite-difference"
     refresh_every: int = 20
+    refresh_spread: int | None = None
     gate: InnovationGate = InnovationGate()
     max_correction_rate: float = np.inf
     max_correction_acceleration: float = np.inf
@@ -248,6 +260,11 @@ class EKFObserver:
             raise ValueError(f"measurement = {self.measurement!r}: use 'continuous' or 'discrete'")
         if self.refresh_every < 1:
             raise ValueError(f"refresh_every = {self.refresh_every!r} must be at least 1")
+        if self.refresh_spread is None:
+            self.refresh_spread = min(8, self.refresh_every)
+        if not (1 <= self.refresh_spread <= self.refresh_every):
+            raise ValueError(f"refresh_spread = {self.refresh_spread!r} must be between 1 and "
+                             f"refresh_every = {self.refresh_every!r} (a refresh ends before the next begins)")
         if not (np.isfinite(self.acceleration_tol) and self.acceleration_tol > 0.0):
             raise ValueError(f"acceleration_tol = {self.acceleration_tol!r} must be positive")
         for name in ("max_correction_rate", "max_correction_acceleration"):
@@ -273,6 +290,7 @@ class EKFObserver:
         self.zd = self.w.copy()
         self._dw_previous: np.ndarray | None = None
         self._newton_rate: float | None = None   # the last contraction Newton observed (first_theta of the next)
+        self._refresh: RefreshInParts | None = None      # a periodic refresh under way
         self._blocks = self._linearization(self.state)
 
     # ------------------------------------------------------------------ model pieces
@@ -288,39 +306,59 @@ class EKFObserver:
         self.counters["tangent_evaluations"] += 1
         if self.jacobian == "eq10":
             mbar, rkr, rcr = self.kinematics.projected_stiffness_damping(state, self.fd_step)
-        else:
-            mbar, rkr, rcr = self._jacobian_of_f(state)
+            return self._assembled(mbar, -la.solve(mbar, rkr, assume_a="pos"), -la.solve(mbar, rcr, assume_a="pos"))
+        return self._assembled(*self._jacobian_of_f(state))
+
+    def _assembled(self, mbar: np.ndarray, dz: np.ndarray, dw: np.ndarray) -> Linearization:
+        """Eq. (9), ``A = [[0, I], [dzdd/dz, dzdd/dw]]``, the tangent's ``-dQbar/dz = -Mbar dzdd/dz``
+        and ``-dQbar/dw = -Mbar dzdd/dw``, and the P flow of A over a step."""
         lay = self.layout
         a = np.zeros((lay.size, lay.size))
         a[lay.z, lay.w] = np.eye(lay.n_z)
-        a[lay.w, lay.z] = -la.solve(mbar, rkr, assume_a="pos")
-        a[lay.w, lay.w] = -la.solve(mbar, rcr, assume_a="pos")
-        return Linearization(mbar, rkr, rcr, a, LyapunovTransition.of(a, self.theta, self.dt))
+        a[lay.w, lay.z] = dz
+        a[lay.w, lay.w] = dw
+        return Linearization(mbar, -mbar @ dz, -mbar @ dw, a, LyapunovTransition.of(a, self.theta, self.dt))
 
-    def _jacobian_of_f(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``Mbar``, ``-Mbar df_w/dz`` and ``-Mbar df_w/dw`` by forward differences.
+    def _jacobian_of_f(self, state: KinematicState, columns: tuple[int, int] | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``Mbar`` and the columns ``columns = (j0, j1)`` (default all) of ``dzdd/dz`` and
+        ``dzdd/dw`` by forward differences.
 
         A z-column moves the configuration along R, ``q + eps R e_j`` (consistent to
         O(eps^2), no position problem); a w-column keeps q, R and the factorization and
         redoes only the velocity and acceleration terms.
         """
         k = self.kinematics
+        ni = k.n_independent
+        j0, j1 = (0, ni) if columns is None else columns
         eps = 1e-6   # ~sqrt(machine eps) of O(1) coordinates: no position solve's tolerance in f now
         if isinstance(k, CompiledMatrixR):     # the same differences in one compiled call
-            mbar, dz, dwv = k.jacobian_of_accelerations(state, eps)
-            return mbar, -mbar @ dz, -mbar @ dwv
+            return k.jacobian_of_accelerations(state, eps, (j0, j1))
         w = state.qd[k.iz]
         mbar, _ = k.projected(state)
         dw0 = k.accelerations(state)
-        ni = k.n_independent
-        dz, dwv = np.empty((ni, ni)), np.empty((ni, ni))
-        for j in range(ni):
+        dz, dwv = np.empty((ni, j1 - j0)), np.empty((ni, j1 - j0))
+        for j in range(j0, j1):
             moved = k.at_configuration(state.q + eps * state.r[:, j], w, state.t)
-            dz[:, j] = (k.accelerations(moved) - dw0) / eps
+            dz[:, j - j0] = (k.accelerations(moved) - dw0) / eps
             e = np.zeros(ni)
             e[j] = eps
-            dwv[:, j] = (k.accelerations(k.with_velocity(state, w + e)) - dw0) / eps
-        return mbar, -mbar @ dz, -mbar @ dwv
+            dwv[:, j - j0] = (k.accelerations(k.with_velocity(state, w + e)) - dw0) / eps
+        return mbar, dz, dwv
+
+    def _refresh_part(self, state: KinematicState) -> None:
+        """The next part of the periodic refresh under way, at ``state`` (``refresh_spread``);
+        the last part puts the new linearization in place."""
+        work = self._refresh
+        if self.jacobian == "eq10":
+            self._blocks, self._refresh = self._linearization(state), None
+            return
+        last = work.last
+        mbar, dz, dw = self._jacobian_of_f(state, work.columns)
+        work.store(dz, dw)
+        if last:
+            self.counters["tangent_evaluations"] += 1
+            self._blocks, self._refresh = self._assembled(mbar, work.dz, work.dw), None
 
     # ------------------------------------------------------------------ online API
     def update(self, t: float, y: Mapping[str, np.ndarray] | np.ndarray | None, u: Any = None) -> Estimate:
@@ -590,8 +628,10 @@ class EKFObserver:
             self._blocks = step.tangent
         self.counters["steps"] += 1
         self.counters["newton_iterations"] += step.iterations
-        if self.counters["steps"] % self.refresh_every == 0:
-            self._blocks = self._linearization(step.state)
+        if self._refresh is None and self.counters["steps"] % self.refresh_every == 0:
+            self._refresh = RefreshInParts(self.layout.n_z, 1 if self.jacobian == "eq10" else self.refresh_spread)
+        if self._refresh is not None:
+            self._refresh_part(step.state)
 
 
 @dataclass

@@ -231,13 +231,13 @@ def accelerations_at(sa, r, c, q, qd, inputs):
 
 
 @njit(cache=True)
-def jacobian_of_accelerations(sa, q, qd, c, r, lu, piv, lower, drive_rate, drive_acc, inputs, eps):
-    """``Mbar`` and the forward differences ``dzdd/dz``, ``dzdd/dw`` at a kinematic state
-    (:meth:`observer.filters.ekf.EKFObserver._jacobian_of_f`, step for step).
+def jacobian_of_accelerations(sa, q, qd, c, r, lu, piv, lower, drive_rate, drive_acc, inputs, eps, j0, j1):
+    """``Mbar`` and the columns ``j0:j1`` of the forward differences ``dzdd/dz``, ``dzdd/dw``
+    at a kinematic state (:meth:`observer.filters.ekf.EKFObserver._jacobian_of_f`, step for step).
 
     A z-column moves the configuration along R, ``q + eps R e_j``, and solves the velocity
     and acceleration problems there (no position problem); a w-column keeps q, R and the
-    factorization. Returns ``mbar, dz, dw, ok``.
+    factorization. Returns ``mbar, dz, dw, ok`` (``dz``, ``dw``: ni x (j1 - j0)).
     """
     n, ni = sa.n, sa.iz.size
     iz = sa.iz
@@ -245,12 +245,12 @@ def jacobian_of_accelerations(sa, q, qd, c, r, lu, piv, lower, drive_rate, drive
     for k in range(ni):
         w[k] = qd[iz[k]]
     zdd0, mbar, ok = accelerations_at(sa, r, c, q, qd, inputs)
-    dz, dw = np.empty((ni, ni)), np.empty((ni, ni))
+    dz, dw = np.empty((ni, j1 - j0)), np.empty((ni, j1 - j0))
     if not ok:
         return mbar, dz, dw, False
     flu, fpiv, flower = np.empty_like(lu), np.empty_like(piv), np.empty_like(lower)
     zero = np.zeros(ni)
-    for j in range(ni):
+    for j in range(j0, j1):
         moved = q + eps * r[:, j]
         bad, r_m, qd_m = velocity_problem(sa, moved, w, drive_rate, flu, fpiv, flower)
         if bad >= 0:
@@ -259,7 +259,7 @@ def jacobian_of_accelerations(sa, q, qd, c, r, lu, piv, lower, drive_rate, drive
         zdd, _, ok = accelerations_at(sa, r_m, c_m, moved, qd_m, inputs)
         if not ok:
             return mbar, dz, dw, False
-        dz[:, j] = (zdd - zdd0) / eps
+        dz[:, j - j0] = (zdd - zdd0) / eps
         e = w.copy()
         e[j] = w[j] + eps
         q_v, qd_v = moved_velocity(sa, q, qd, r, e, zero)
@@ -267,5 +267,5 @@ def jacobian_of_accelerations(sa, q, qd, c, r, lu, piv, lower, drive_rate, drive
         zdd, _, ok = accelerations_at(sa, r, c_v, q, qd_v, inputs)
         if not ok:
             return mbar, dz, dw, False
-        dw[:, j] = (zdd - zdd0) / eps
+        dw[:, j - j0] = (zdd - zdd0) / eps
     return mbar, dz, dw, True

@@ -189,15 +189,18 @@ class CompiledMatrixR(MatrixR):
         """Eq. (6), as :meth:`MatrixR.projected`."""
         return kk.project(self.compiled, state.r, state.c, self.applied_forces(state.q, state.qd, state.t))
 
-    def jacobian_of_accelerations(self, state: KinematicState, eps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``Mbar``, ``dzdd/dz`` and ``dzdd/dw`` at ``state`` by forward differences through the
-        kinematics, in one compiled call (:func:`~observer.natural.compiled.kinematic_kernels.jacobian_of_accelerations`)."""
+    def jacobian_of_accelerations(self, state: KinematicState, eps: float, columns: tuple[int, int] | None = None
+                                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``Mbar`` and the columns ``columns = (j0, j1)`` (default all) of ``dzdd/dz`` and
+        ``dzdd/dw`` at ``state`` by forward differences through the kinematics, in one compiled
+        call (:func:`~observer.natural.compiled.kinematic_kernels.jacobian_of_accelerations`)."""
         if not isinstance(state.factor, BlockFactor):
             raise ValueError("jacobian_of_accelerations needs a state from the compiled kinematics")
+        j0, j1 = (0, self.n_independent) if columns is None else columns
         _, rate, acc, inputs = self._inputs_at(state.t)
         f = state.factor
         mbar, dz, dw, ok = kk.jacobian_of_accelerations(self.compiled, state.q, state.qd, state.c, state.r, f.lu,
-                                                        f.piv, f.lower, rate, acc, inputs, float(eps))
+                                                        f.piv, f.lower, rate, acc, inputs, float(eps), int(j0), int(j1))
         if not ok:
             raise np.linalg.LinAlgError(f"Phi_d singular or Mbar not positive definite near t = {state.t:.6f} s")
         return mbar, dz, dw
