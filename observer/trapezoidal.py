@@ -111,19 +111,29 @@ class NewtonResult(NamedTuple):
     rate: float | None     # the last ratio of two corrections (None after a single correction)
 
 
-def first_contraction(rate: float | None) -> float:
+#: the smallest contraction :func:`first_contraction` takes from an observed rate, for a model
+#: run: its Newton leftovers add up open loop over the run
+MODEL_CONTRACTION_FLOOR = 0.1
+#: the same for an observer: its measurement pulls each step's leftover back within a few
+#: steps (the settled K C dt is about 0.44 on the car), so the leftovers do not add up and
+#: the observed rate (about 0.003 on the car) is taken as it is, down to 0.01
+OBSERVER_CONTRACTION_FLOOR = 0.01
+
+
+def first_contraction(rate: float | None, floor: float = MODEL_CONTRACTION_FLOOR) -> float:
     """The contraction to assume at the first correction of a step, from the last one observed.
 
     As Hairer and Wanner's RADAU5 does, the previous step's rate raised to the power 0.8,
-    here with the rate taken as at least 0.1 (the ratio of two corrections near rounding
-    says little of the next step's contraction): between 0.1^0.8 = 0.16 and 1/2, 1/2 without
-    one. A first correction then stops Newton when it is within about 5 tolerances; on the
-    car this keeps the model on the solution at a 10^4 times smaller tolerance
-    (tests/test_integrator_convergence.py).
+    here with the rate taken as at least ``floor``: between ``floor^0.8`` and 1/2, 1/2
+    without one. A first correction then stops Newton when it is within
+    ``(1 - theta) / theta`` tolerances: about 5 for the model (floor 0.1), which keeps it on
+    the solution at a 10^4 times smaller tolerance; about 39 for an observer (floor
+    :data:`OBSERVER_CONTRACTION_FLOOR`), whose leftovers the measurement corrects
+    (tests/test_integrator_convergence.py holds both).
     """
     if rate is None:
         return 0.5
-    return min(0.5, max(rate, 0.1) ** 0.8)
+    return min(0.5, max(rate, floor) ** 0.8)
 
 
 def newton(

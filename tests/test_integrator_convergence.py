@@ -110,3 +110,30 @@ def test_first_correction_from_the_last_steps_contraction_keeps_the_car_on_the_e
     exact = simulate_model(params, maneuver, 1e-3, t_end=2.0, acceleration_tol=1e-8)
     assert np.abs(default.channels - exact.channels).max() < 2e-8
     assert default.newton_iterations < 0.5 * exact.newton_iterations
+
+
+def test_an_observers_first_correction_at_its_observed_contraction_keeps_it_on_the_exact_estimate():
+    """The observer's floor on the assumed contraction (OBSERVER_CONTRACTION_FLOOR, 0.01
+    against the model's 0.1): over the car's first second its estimate stays within 5e-9 m
+    (rad) in z and 5e-6 m/s (rad/s) in w of the observer's at a 10^4 times smaller tolerance
+    (a one-off run over 3 s: 8.8e-10 and 4.7e-7, against 7.6e-10 and 4.7e-7 with the model's
+    floor), in fewer than 1.5 Newton iterations per step once the start is over (the
+    model's floor takes 2.0 there)."""
+    from observer.car.simulate import car_observer, simulate_model
+    from vehicle.maneuver import load_maneuver
+    from vehicle.parameters import load_parameters
+
+    maneuver = load_maneuver()
+    truth = simulate_model(load_parameters(), maneuver, 1e-3, t_end=1.0)
+
+    def run(**options):
+        _, obs = car_observer(load_parameters(variant="model"), maneuver, 1e-3, **options)
+        estimates = [obs.update(float(t), y) for t, y in zip(truth.time[1:], truth.channels[1:])]
+        return (np.array([e.z for e in estimates]), np.array([e.w for e in estimates]),
+                np.array([e.newton_iterations for e in estimates]))
+
+    z, w, iterations = run()
+    z_exact, w_exact, _ = run(acceleration_tol=1e-8)
+    assert np.abs(z - z_exact).max() < 5e-9
+    assert np.abs(w - w_exact).max() < 5e-6
+    assert iterations[500:].mean() < 1.5

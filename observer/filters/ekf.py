@@ -71,8 +71,10 @@ import numpy as np
 import scipy.linalg as la
 
 from observer.filters.filter_interface import (
-    Estimate, InnovationGate, MeasurementError, check_time, innovation, one_blas_thread,
+    Estimate, Innovation, InnovationGate, MeasurementError, Rejection, check_time, gate_rejections, innovation,
+    one_blas_thread,
 )
+from observer.filters.gated_measurement_kernel import gated_measurement
 from observer.filters.riccati import (
     LyapunovTransition, check_covariance, check_positive_semidefinite, kalman_gain, riccati_step,
 )
@@ -80,6 +82,7 @@ from observer.compiled_trapezoidal import step_function
 from observer.filters.refresh_in_parts import RefreshInParts
 from observer.filters.riccati_kernels import measurement_step
 from observer.filters.state_layout import StateLayout
+from observer.natural.compiled.dense_kernels import is_positive_definite
 from observer.natural.compiled.kinematics import CompiledMatrixR
 from observer.integrator import TrapezoidalIntegrator
 from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
@@ -88,7 +91,8 @@ from observer.sensors.measurement import (
     MeasurementPoint, Sensor, StackedMeasurement, check_sample, sensor_table, stack_measurement,
 )
 from observer.trapezoidal import (
-    DEFAULT_ACCELERATION_TOL, Correction, NewtonError, Prediction, StepResult, StepStart, first_contraction,
+    DEFAULT_ACCELERATION_TOL, OBSERVER_CONTRACTION_FLOOR, Correction, NewtonError, Prediction, StepResult, StepStart,
+    first_contraction,
     two_size_step,
 )
 
@@ -292,6 +296,10 @@ class EKFObserver:
         self._newton_rate: float | None = None   # the last contraction Newton observed (first_theta of the next)
         self._refresh: RefreshInParts | None = None      # a periodic refresh under way
         self._blocks = self._linearization(self.state)
+        if isinstance(self.kinematics, CompiledMatrixR):     # compile (or load) the kernels now, not in an update
+            is_positive_definite(np.ascontiguousarray(self.p))
+            self._gated_measurement(StackedMeasurement((), np.zeros(0), np.zeros(0), np.zeros((0, ni)), None,
+                                                       np.zeros((0, 0)), ()), self._prior(self.t + self.dt, False))
 
     # ------------------------------------------------------------------ model pieces
     def _linearization(self, state: KinematicState) -> Linearization:
@@ -397,15 +405,24 @@ class EKFObserver:
             notes.append("the prediction has no kinematic solution: the sample was not used")
         elif sample:
             stacked = self._stack(sample, prior)
-            s_full = self._c(stacked) @ prior.p_minus @ self._c(stacked).T + stacked.sample_covariance
-            innov, rejected = innovation(stacked.y, stacked.h, s_full, self.gate, stacked.names)
-            used = innov.channels[innov.accepted]
+            if isinstance(self.kinematics, CompiledMatrixR):    # the same steps in one compiled call
+                innov, rejected, used, measured = self._gated_measurement(stacked, prior)
+            else:
+                c_all = self._c(stacked)
+                s_full = c_all @ prior.p_minus @ c_all.T + stacked.sample_covariance
+                innov, rejected = innovation(stacked.y, stacked.h, s_full, self.gate, stacked.names)
+                used = innov.channels[innov.accepted]
+                measured = None
         scale, step = 1.0, None
         if used.size:
             meas = stacked.rows(used)
-            p_new, gain, scale = self._measurement(meas, prior)
             lay = self.layout
-            correction = Correction(gain[lay.z], gain[lay.w], meas.c1, meas.c2, self._d0(meas, prior))
+            if measured is None:
+                p_new, gain, scale = self._measurement(meas, prior)
+                d0 = self._d0(meas, prior)
+            else:
+                p_new, gain, scale, d0 = measured
+            correction = Correction(gain[lay.z], gain[lay.w], meas.c1, meas.c2, d0)
             try:
                 step = self._step_impl(t, correction, prior)
             except STEP_FAILURES as exc:
@@ -539,6 +556,29 @@ class EKFObserver:
         d0 = meas.h - meas.c1 @ prior.prediction.z - meas.y
         return d0 if meas.c2 is None else d0 - meas.c2 @ prior.prediction.w
 
+    def _gated_measurement(self, stacked: StackedMeasurement, prior: _Prior) -> tuple[
+            Innovation, tuple[Rejection, ...], np.ndarray, tuple[np.ndarray, np.ndarray, float, np.ndarray]]:
+        """The innovation, the gate and :meth:`_measurement` with ``d0`` in one compiled call
+        (:func:`~observer.filters.gated_measurement_kernel.gated_measurement`, the compiled path).
+
+        Returns the innovation, the rejections, the channels used and ``(P, K, s, d0)`` over them.
+        """
+        lay, blocks = self.layout, self._blocks
+        bound = self.gate.sigmas if self.gate.enabled else np.inf
+        use_c2 = stacked.c2 is not None
+        pred = prior.prediction
+        c = np.ascontiguousarray
+        (present, nu, s, standardized, accepted, nis, used, p_new, gain, scale, d0, ok) = gated_measurement(
+            c(self.p), c(prior.p_minus), c(blocks.transition.f), c(blocks.transition.q_d), c(stacked.y, dtype=float),
+            c(stacked.h, dtype=float), c(stacked.c1, dtype=float), c(stacked.c2 if use_c2 else stacked.c1, dtype=float),
+            use_c2, c(stacked.sample_covariance, dtype=float), c(pred.z, dtype=float), c(pred.w, dtype=float), bound,
+            self.dt, self.max_gain_step, self.max_correction_rate, self.max_correction_acceleration,
+            self.max_velocity_coupling)
+        if not ok:
+            raise np.linalg.LinAlgError("a covariance of the Riccati step is not positive definite")
+        innov = Innovation(present, nu, s, standardized, accepted, float(nis), stacked.names)
+        return innov, gate_rejections(innov, bound), used, (p_new, gain, float(scale), d0)
+
     def _measurement(self, meas: StackedMeasurement, prior: _Prior) -> tuple[np.ndarray, np.ndarray, float]:
         """P at the new instant and the gain for the channels of ``meas``, with the correction limit.
 
@@ -582,7 +622,7 @@ class EKFObserver:
         result = step(self.kinematics, prior.start, t, self.dt, correction, self._blocks, self._linearization,
                       self.acceleration_tol, self.max_iter, prior.prediction, prior.state,
                       step_label=f" (observer step {self.counters['steps'] + 1})",
-                      first_theta=first_contraction(self._newton_rate))
+                      first_theta=first_contraction(self._newton_rate, OBSERVER_CONTRACTION_FLOOR))
         self.counters["residual_evaluations"] += result.residual_evaluations
         return result
 
@@ -618,7 +658,8 @@ class EKFObserver:
 
         ``jumped``: a discrete update moved the state, so the last accelerations are not
         those of this trajectory (the next prediction takes no jerk term)."""
-        check_positive_semidefinite("P", p_new, f"at t = {t:.6f} s")
+        if not (isinstance(self.kinematics, CompiledMatrixR) and is_positive_definite(np.ascontiguousarray(p_new))):
+            check_positive_semidefinite("P", p_new, f"at t = {t:.6f} s")   # the compiled test decides the usual case
         self._dw_previous = None if jumped else self.dw
         self.t, self.z, self.w, self.dw, self.zd, self.state = t, step.z, step.w, step.dw, step.zd, step.state
         self.p = p_new
@@ -645,7 +686,7 @@ class TwoSizeObserver(EKFObserver):
     def _step_impl(self, t: float, correction: Correction, prior: _Prior) -> StepResult:
         result = two_size_step(self.kinematics, prior.start, t, self.dt, correction, self.acceleration_tol,
                                self.max_iter, self.fd_step, step_label=f" (observer step {self.counters['steps'] + 1})",
-                               first_theta=first_contraction(self._newton_rate))
+                               first_theta=first_contraction(self._newton_rate, OBSERVER_CONTRACTION_FLOOR))
         self.counters["residual_evaluations"] += result.residual_evaluations
         return StepResult(result.t, result.state, result.z, result.zd, result.w, result.dw, result.iterations,
                           result.residual_evaluations, result.factorizations, self._blocks, False, result.newton_rate)

@@ -227,27 +227,37 @@ def innovation(y: np.ndarray, predicted: np.ndarray, s_full: np.ndarray, gate: I
     """
     finite = np.isfinite(y)
     if finite.all():       # the usual case, without the copies of a subset
-        rejected, present = [], np.arange(y.size)
+        present = np.arange(y.size)
         nu, s = y - predicted, s_full
     else:
-        rejected = [Rejection(int(i), names[i], "non-finite value") for i in np.flatnonzero(~finite)]
         present = np.flatnonzero(finite)
         nu = y[present] - predicted[present]
         s = s_full[np.ix_(present, present)]
     standardized = nu / np.sqrt(np.diag(s))
-    bound = gate.sigmas
-    accepted = np.abs(standardized) <= bound if gate.enabled else np.ones(present.size, dtype=bool)
-    for k in np.flatnonzero(~accepted):
-        i = int(present[k])
-        rejected.append(Rejection(i, names[i], f"gate: standardized innovation {standardized[k]:+.3g} "
-                                               f"beyond +-{bound:.3g} (innovation {nu[k]:+.4g})"))
+    bound = gate.sigmas if gate.enabled else np.inf
+    accepted = np.abs(standardized) <= bound
     acc = np.flatnonzero(accepted)
     if acc.size == present.size:
         nis = float(nu @ np.linalg.solve(s, nu)) if acc.size else 0.0
     else:
         nis = float(nu[acc] @ np.linalg.solve(s[np.ix_(acc, acc)], nu[acc])) if acc.size else 0.0
+    innov = Innovation(present, nu, s, standardized, accepted, nis, tuple(names))
+    return innov, gate_rejections(innov, bound)
+
+
+def gate_rejections(innov: Innovation, bound: float) -> tuple[Rejection, ...]:
+    """The channels of ``innov``'s sample left out, in channel order: those not present
+    (a non-finite value) and those its gate ``bound`` (on ``|nu_i| / sqrt(S_ii)``) rejected."""
+    if innov.channels.size == len(innov.names) and innov.accepted.all():
+        return ()
+    missing = np.setdiff1d(np.arange(len(innov.names)), innov.channels)
+    rejected = [Rejection(int(i), innov.names[i], "non-finite value") for i in missing]
+    for k in np.flatnonzero(~innov.accepted):
+        i = int(innov.channels[k])
+        rejected.append(Rejection(i, innov.names[i], f"gate: standardized innovation {innov.standardized[k]:+.3g} "
+                                                     f"beyond +-{bound:.3g} (innovation {innov.value[k]:+.4g})"))
     rejected.sort(key=lambda r: r.channel)
-    return Innovation(present, nu, s, standardized, accepted, nis, tuple(names)), tuple(rejected)
+    return tuple(rejected)
 
 
 @cache

@@ -111,7 +111,7 @@ class LyapunovTransition:
         block[:n, n:] = theta
         block[n:, n:] = a.T
         e = la.expm(block * tau)
-        f = e[n:, n:].T
+        f = np.ascontiguousarray(e[n:, n:].T)
         q_d = f @ e[:n, n:]
         return cls(f, 0.5 * (q_d + q_d.T))
 

@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
-from observer.natural.compiled.dense_kernels import cholesky_lower, cholesky_solve_matrix, lower_solve
+from observer.natural.compiled.dense_kernels import cholesky_lower, cholesky_solve_matrix, lower_solve, matmul
 
 
 @njit(cache=True)
@@ -44,7 +44,15 @@ def _row_sum_bound(m):
 
 @njit(cache=True)
 def gain_step_radius(cpc, xi, limit):
-    """Spectral radius of ``C P C^T Xi^{-1}`` (``cpc = C P C^T``), or a row-sum bound of it within ``limit``."""
+    """Spectral radius of ``C P C^T Xi^{-1}`` (``cpc = C P C^T``), or an upper bound of it
+    no larger than ``limit``.
+
+    The row-sum bound first, as the reference; then, since the eigenvalues are those of
+    the pencil ``(C P C^T, Xi)`` (Xi positive definite), ``radius <= limit`` exactly when
+    ``limit Xi - C P C^T`` is positive semi-definite: one Cholesky factorization decides
+    it, and ``limit`` is returned as the bound. Only a radius beyond ``limit`` (the
+    correction limit acts, and needs its value) takes the eigenvalue problem.
+    """
     low, ok = cholesky_lower(xi)
     if not ok:
         return np.inf
@@ -53,6 +61,8 @@ def gain_step_radius(cpc, xi, limit):
     bound = _row_sum_bound(ck)
     if bound <= limit or bound == 0.0:
         return bound
+    if limit > 0.0 and limit < np.inf and cholesky_lower(_symmetric(limit * xi - cpc))[1]:
+        return limit
     m = lower_solve(low, np.ascontiguousarray(lower_solve(low, np.ascontiguousarray(cpc)).T))
     return min(bound, np.max(np.abs(np.linalg.eigvalsh(_symmetric(m)))))
 
@@ -64,11 +74,28 @@ def _symmetric(m):
 
 @njit(cache=True)
 def measurement_flow(p, c, xi, tau):
-    """Exact solution of ``dP/dt = -P C^T Xi^{-1} C P`` over ``tau``; ``ok`` False if S is not SPD."""
-    pct = p @ np.ascontiguousarray(c.T)
-    s = c @ pct + xi / tau
-    sol, ok = cholesky_solve_matrix(s, np.ascontiguousarray(pct.T))
-    return _symmetric(p - pct @ sol), ok
+    """Exact solution of ``dP/dt = -P C^T Xi^{-1} C P`` over ``tau``; ``ok`` False if S is not SPD.
+
+    ``P - P C^T S^{-1} C P`` with ``S = C P C^T + Xi / tau = L L^T`` as ``P - H^T H``,
+    ``H = L^{-1} C P`` (P symmetric): the products with C skip its zeros (the paper's C
+    selects coordinates), and only one triangle of ``H^T H`` is formed.
+    """
+    g = matmul(c, p)                                   # C P
+    s = matmul(c, np.ascontiguousarray(g.T)) + xi / tau
+    low, ok = cholesky_lower(s)
+    if not ok:
+        return p.copy(), False
+    h = lower_solve(low, g)
+    n = p.shape[0]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(h.shape[0]):
+                acc += h[k, i] * h[k, j]
+            out[i, j] = 0.5 * (p[i, j] + p[j, i]) - acc
+            out[j, i] = out[i, j]
+    return out, True
 
 
 @njit(cache=True)
@@ -106,12 +133,13 @@ def measurement_step(p, f, q_d, c, xi, delta, c2, use_c2, nz, dt, max_gain_step,
         p_new, ok = measurement_flow(q, c, xs, 0.5 * dt)
         if not ok:
             return p_new, gain, scale, False
-        kt, ok = cholesky_solve_matrix(xs, np.ascontiguousarray(c @ p_new))
+        cp = matmul(c, p_new)
+        kt, ok = cholesky_solve_matrix(xs, cp)
         if not ok:
             return p_new, gain, scale, False
         gain = np.ascontiguousarray(kt.T)
         kz, kw = np.ascontiguousarray(gain[:nz]), np.ascontiguousarray(gain[nz:2 * nz])
-        cpc = c @ p_new @ c.T
+        cpc = matmul(c, np.ascontiguousarray(cp.T))
         excess = max(dt * gain_step_radius(cpc, xs, max_gain_step / dt) / max_gain_step,
                      np.max(np.abs(kz @ delta)) / max_rate if delta.size else 0.0,
                      np.max(np.abs(kw @ delta)) / max_acceleration if delta.size else 0.0)

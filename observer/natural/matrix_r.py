@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from observer.natural import sensitivities
 from observer.natural.dense_solvers import CholeskyFactor, LUFactor
 from observer.natural.multibody import MultibodySystem
 
@@ -202,6 +203,15 @@ class MatrixR:
             kr[:, j] = -(self.applied_forces(q + eps * r[:, j], qd, t) - q0) / eps
             cr[:, j] = -(self.applied_forces(q, qd + eps * r[:, j], t) - q0) / eps
         return r.T @ self.system.mass @ r, r.T @ kr, r.T @ cr
+
+    def velocity_sensitivity(self, state: KinematicState) -> np.ndarray:
+        """``V = dqd/dz`` at fixed w (:func:`observer.natural.sensitivities.velocity_sensitivity`)."""
+        return sensitivities.velocity_sensitivity(self, state)
+
+    def acceleration_sensitivities(self, state: KinematicState, zdd: np.ndarray, v: np.ndarray | None = None
+                                   ) -> tuple[np.ndarray, np.ndarray]:
+        """``W_z = dqdd/dz``, ``W_w = dqdd/dw`` (:func:`observer.natural.sensitivities.acceleration_sensitivities`)."""
+        return sensitivities.acceleration_sensitivities(self, state, zdd, v)
 
     def accelerations(self, state: KinematicState) -> np.ndarray:
         """Eq. (6): ``zdd = Mbar^{-1} Qbar``; a singular Mbar raises."""

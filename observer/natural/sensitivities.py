@@ -24,9 +24,12 @@ kinematic problems).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from observer.natural.matrix_r import KinematicState, MatrixR
+if TYPE_CHECKING:     # matrix_r offers these functions as methods: no import at run time
+    from observer.natural.matrix_r import KinematicState, MatrixR
 
 
 def _dependent_rows(kinematics: MatrixR, state: KinematicState, rhs: np.ndarray) -> np.ndarray:

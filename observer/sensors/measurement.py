@@ -26,7 +26,6 @@ from typing import Protocol
 import numpy as np
 
 from observer.natural.matrix_r import KinematicState, MatrixR
-from observer.natural.sensitivities import acceleration_sensitivities, velocity_sensitivity
 
 
 class MeasurementError(ValueError):
@@ -108,7 +107,7 @@ class MeasurementPoint:
     @property
     def velocity_sensitivity(self) -> np.ndarray:
         if self._v is None:
-            self._v = velocity_sensitivity(self.kinematics, self.state)
+            self._v = self.kinematics.velocity_sensitivity(self.state)
         return self._v
 
     @property
@@ -116,7 +115,7 @@ class MeasurementPoint:
         if self._w is None:
             if self.zdd is None:
                 raise ValueError("an acceleration-level sensor needs the accelerations zdd at its point")
-            self._w = acceleration_sensitivities(self.kinematics, self.state, self.zdd, self.velocity_sensitivity)
+            self._w = self.kinematics.acceleration_sensitivities(self.state, self.zdd, self.velocity_sensitivity)
         return self._w
 
 

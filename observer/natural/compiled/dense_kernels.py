@@ -98,6 +98,16 @@ def cholesky_lower(a):
 
 
 @njit(cache=True)
+def is_positive_definite(a):
+    """Whether A (symmetric, its lower triangle read) is finite and has a Cholesky factor."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            if not np.isfinite(a[i, j]):
+                return False
+    return cholesky_lower(a)[1]
+
+
+@njit(cache=True)
 def cholesky_solve_matrix(a, b):
     """``A^{-1} B`` for symmetric positive-definite A; ``ok`` False if it is not."""
     low, ok = cholesky_lower(a)

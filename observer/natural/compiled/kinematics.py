@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from observer.natural.compiled import kinematic_kernels as kk
+from observer.natural.compiled import sensitivity_kernels as sk
 from observer.natural.compiled.constraint_kernels import solve_blocks
 from observer.natural.compiled.force_kernels import applied_forces
 from observer.natural.compiled.layout import (
@@ -87,6 +88,8 @@ class CompiledMatrixR(MatrixR):
             kk.project(self.compiled, r, c, applied_forces(self.compiled, inputs, q, qd))
             kk.moved_velocity(self.compiled, q, qd, r, zd0, zd0)
             warm_up_step(self.compiled, q, qd, c, r, np.ascontiguousarray(q[a.iz]), drive, inputs, empty)
+            v = sk.velocity_sensitivity(self.compiled, q, qd, r, out[7], out[8], out[9])
+            sk.acceleration_sensitivities(self.compiled, q, qd, c, r, v, out[7], out[8], out[9])
         except (ValueError, ArithmeticError):
             pass    # the values do not matter here, only that every kernel was compiled
 
@@ -129,6 +132,28 @@ class CompiledMatrixR(MatrixR):
             self.counters["position_iterations"] += it
             return q, it
         self.raise_position_error(t, res, z, singular=status == kk.SINGULAR)
+
+    def kinematics(self, q_guess: np.ndarray, z: np.ndarray, zd: np.ndarray, t: float) -> KinematicState:
+        """As :meth:`MatrixR.kinematics` (the position problem from the last factorization,
+        then Eqs. 4-5 at its solution), in one compiled call (:func:`~observer.natural.compiled.kinematic_kernels.kinematics`)."""
+        drive, rate, acc, _ = self._inputs_at(t)
+        have = isinstance(self._last_factor, BlockFactor)
+        last = self._last_factor if have else BlockFactor.empty(self.compiled, self.arrays)
+        self.counters["position_solves"] += 1
+        z = np.ascontiguousarray(z, dtype=float)
+        status, it, factorizations, q, qd, c, r, lu, piv, lower, res = kk.kinematics(
+            self.compiled, np.ascontiguousarray(q_guess, dtype=float), z, np.ascontiguousarray(zd, dtype=float),
+            drive, rate, acc, last.lu, last.piv, last.lower, have, self.tol, self.max_iter)
+        self.counters["factorizations"] += factorizations
+        solved = status == kk.CONVERGED or (status == kk.SINGULAR and bool(np.max(np.abs(res), initial=0.0) < self.tol))
+        if not solved:
+            self.raise_position_error(t, res, z, singular=status == kk.SINGULAR)
+        self.counters["position_iterations"] += it
+        if status != kk.CONVERGED:     # the position problem solved, Phi_d singular at its solution
+            raise np.linalg.LinAlgError(f"Phi_d is singular at t = {t:.6f} s")
+        factor = BlockFactor(self.compiled, lu, piv, lower)
+        self._last_factor = factor
+        return KinematicState(t, q, qd, c, r, it, factor)
 
     def raise_position_error(self, t: float, res: np.ndarray, z: np.ndarray, singular: bool = False) -> None:
         """Raise :class:`PositionProblemError` as the reference does, from the last residual."""
@@ -188,6 +213,27 @@ class CompiledMatrixR(MatrixR):
     def projected(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (6), as :meth:`MatrixR.projected`."""
         return kk.project(self.compiled, state.r, state.c, self.applied_forces(state.q, state.qd, state.t))
+
+    def velocity_sensitivity(self, state: KinematicState) -> np.ndarray:
+        """As :meth:`MatrixR.velocity_sensitivity`, compiled
+        (:func:`~observer.natural.compiled.sensitivity_kernels.velocity_sensitivity`)."""
+        if not isinstance(state.factor, BlockFactor):
+            return super().velocity_sensitivity(state)
+        f = state.factor
+        return sk.velocity_sensitivity(self.compiled, state.q, state.qd, state.r, f.lu, f.piv, f.lower)
+
+    def acceleration_sensitivities(self, state: KinematicState, zdd: np.ndarray, v: np.ndarray | None = None
+                                   ) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`MatrixR.acceleration_sensitivities`, compiled
+        (:func:`~observer.natural.compiled.sensitivity_kernels.acceleration_sensitivities`)."""
+        if not isinstance(state.factor, BlockFactor):
+            return super().acceleration_sensitivities(state, zdd, v)
+        if v is None:
+            v = self.velocity_sensitivity(state)
+        f = state.factor
+        qdd = state.r @ np.asarray(zdd, dtype=float) + state.c
+        return sk.acceleration_sensitivities(self.compiled, state.q, state.qd, qdd, state.r,
+                                             np.ascontiguousarray(v, dtype=float), f.lu, f.piv, f.lower)
 
     def jacobian_of_accelerations(self, state: KinematicState, eps: float, columns: tuple[int, int] | None = None
                                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

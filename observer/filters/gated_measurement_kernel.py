@@ -1,0 +1,129 @@
+"""The measurement part of a continuous EKF update in one compiled call (the compiled path).
+
+What :meth:`observer.filters.ekf.EKFObserver._update` does between the sensors' stack and
+the trapezoidal step, with :func:`observer.filters.filter_interface.innovation`,
+:meth:`~observer.sensors.measurement.StackedMeasurement.rows` and
+:func:`observer.filters.riccati_kernels.measurement_step`, in the same order. With
+``C = [C1 C2]`` over the channels of the sample and ``P- = F P F^T + Q_d``::
+
+    present      the channels with a finite value
+    nu = y - h,  S = C P- C^T + R_d,  standardized = nu / sqrt(diag S)     over ``present``
+    accepted     |standardized| <= bound           (bound = inf: no gate)
+    nis          nu_A^T S_AA^{-1} nu_A             over the accepted channels A (LU solve)
+    P, K, s      measurement_step over the used channels U = present[A], Xi = R_d,UU dt,
+                 Delta = h_U - y_U
+    d0           h_U - C1_U z- - C2_U w- - y_U     (:class:`~observer.trapezoidal.Correction`)
+
+Tests hold the compiled observer equal to the reference (``tests/test_compiled_kinematics.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
+from observer.filters.riccati_kernels import measurement_step
+from observer.natural.compiled.dense_kernels import lu_factor, lu_solve, matmul
+
+
+@njit(cache=True)
+def _rows(m, index):
+    out = np.empty((index.size, m.shape[1]))
+    for a in range(index.size):
+        out[a] = m[index[a]]
+    return out
+
+
+@njit(cache=True)
+def _block(m, index):
+    out = np.empty((index.size, index.size))
+    for a in range(index.size):
+        for b in range(index.size):
+            out[a, b] = m[index[a], index[b]]
+    return out
+
+
+@njit(cache=True)
+def gated_measurement(p, p_minus, f, q_d, y, h, c1, c2, use_c2, r_d, z_pred, w_pred, bound, dt,
+                      max_gain_step, max_rate, max_acceleration, max_coupling):
+    """The innovation, its gate and the Riccati step of one update (module docstring).
+
+    ``c1``, ``c2``: ``dh/dz``, ``dh/dw`` of every channel of the sample (``c2`` read if
+    ``use_c2``), ``r_d`` their per-sample covariance, ``z_pred``, ``w_pred`` the prediction.
+
+    Returns
+    -------
+    present, nu, s, standardized, accepted, nis
+        The innovation over the present channels (:class:`~observer.filters.filter_interface.Innovation`).
+    used
+        The channels used (indices into the sample).
+    p_new, gain, scale, d0, ok
+        As :func:`~observer.filters.riccati_kernels.measurement_step` over the used
+        channels, and ``d0`` there (``ok`` False: a covariance was not positive definite).
+    """
+    m, nz = y.size, z_pred.size
+    count = 0
+    for i in range(m):
+        if np.isfinite(y[i]):
+            count += 1
+    present = np.empty(count, dtype=np.int64)
+    count = 0
+    for i in range(m):
+        if np.isfinite(y[i]):
+            present[count] = i
+            count += 1
+    c = np.zeros((m, 2 * nz))
+    c[:, :nz] = c1
+    if use_c2:
+        c[:, nz:] = c2
+    cp = _rows(c, present)
+    s = matmul(cp, np.ascontiguousarray(matmul(cp, p_minus).T)) + _block(r_d, present)   # C P- C^T + R_d
+    nu = np.empty(count)
+    standardized = np.empty(count)
+    accepted = np.empty(count, dtype=np.bool_)
+    n_acc = 0
+    for a in range(count):
+        nu[a] = y[present[a]] - h[present[a]]
+        standardized[a] = nu[a] / math.sqrt(s[a, a])
+        accepted[a] = abs(standardized[a]) <= bound
+        n_acc += accepted[a]
+    acc = np.empty(n_acc, dtype=np.int64)
+    used = np.empty(n_acc, dtype=np.int64)
+    n_acc = 0
+    for a in range(count):
+        if accepted[a]:
+            acc[n_acc] = a
+            used[n_acc] = present[a]
+            n_acc += 1
+    nis = 0.0
+    if n_acc:
+        nu_a = np.empty(n_acc)
+        for a in range(n_acc):
+            nu_a[a] = nu[acc[a]]
+        lu, piv, ok = lu_factor(_block(s, acc))
+        if ok:
+            nis = nu_a @ lu_solve(lu, piv, nu_a)
+        else:
+            nis = np.inf
+    cu, c2u = _rows(c, used), _rows(c2, used) if use_c2 else np.zeros((n_acc, nz))
+    c1u = _rows(c1, used)
+    delta = np.empty(n_acc)
+    d0 = np.empty(n_acc)
+    for a in range(n_acc):
+        delta[a] = h[used[a]] - y[used[a]]
+    for a in range(n_acc):
+        acc_d = h[used[a]]
+        acc_d -= c1u[a] @ z_pred
+        d0[a] = acc_d - y[used[a]]
+        if use_c2:
+            d0[a] -= c2u[a] @ w_pred
+    if n_acc == 0:
+        return present, nu, s, standardized, accepted, nis, used, p_minus.copy(), np.zeros((p.shape[0], 0)), \
+            1.0, d0, True
+    xi = _block(r_d, used) * dt
+    p_new, gain, scale, ok = measurement_step(p, f, q_d, cu, xi, delta, c2u, use_c2, nz, dt, max_gain_step,
+                                              max_rate, max_acceleration, max_coupling)
+    return present, nu, s, standardized, accepted, nis, used, p_new, gain, scale, d0, ok
