@@ -79,12 +79,8 @@ def compiled_trapezoidal_step(
             has_first, *f_args, last.lu, last.piv, last.lower, isinstance(k._last_factor, BlockFactor),
             float(acceleration_tol), int(max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter, float(first_theta))
         status, counts, z, zd, w, dw, q, qd, c, r, l_lu, l_piv, l_lower, has_last, extra, observed = out
-        if has_last:
-            k._last_factor = BlockFactor(k.compiled, l_lu, l_piv, l_lower)
+        record_kernel_attempt(k, out)
         counts_total += counts
-        k.counters["position_solves"] += int(counts[2])
-        k.counters["position_iterations"] += int(counts[3])
-        k.counters["factorizations"] += int(counts[4])
         total += int(counts[5])
         if status == POSITION_FAILED:
             k.raise_position_error(t, extra, z)
@@ -100,6 +96,25 @@ def compiled_trapezoidal_step(
     if status != CONVERGED:
         raise NewtonError(f"Newton-Raphson did not converge at t = {t:.6f} s{step_label} after {total} "
                           f"iterations, the last {int(counts[5])} with a fresh tangent")
+    return converged_step_result(k, t, out, tangent, refreshed, total, counts_total)
+
+
+def record_kernel_attempt(k: CompiledMatrixR, out: tuple) -> None:
+    """The kinematics' bookkeeping of one :func:`step_kernel` call: its last factorization
+    and its counters (position solves and iterations, factorizations)."""
+    counts, l_lu, l_piv, l_lower, has_last = out[1], out[10], out[11], out[12], out[13]
+    if has_last:
+        k._last_factor = BlockFactor(k.compiled, l_lu, l_piv, l_lower)
+    k.counters["position_solves"] += int(counts[2])
+    k.counters["position_iterations"] += int(counts[3])
+    k.counters["factorizations"] += int(counts[4])
+
+
+def converged_step_result(k: CompiledMatrixR, t: float, out: tuple, tangent: TangentBlocks, refreshed: bool,
+                          total: int, counts_total: np.ndarray) -> StepResult:
+    """The :class:`StepResult` of a converged :func:`step_kernel` call (``total`` Newton
+    iterations and ``counts_total`` over the attempts of the step)."""
+    _, _, z, zd, w, dw, q, qd, c, r, _, _, _, _, extra, observed = out
     nlu, npiv = k.arrays.block_data[-1], k.arrays.id.size
     factor = BlockFactor(k.compiled, extra[:nlu].copy(), extra[nlu:nlu + npiv].astype(np.int64),
                          extra[nlu + npiv:].copy())

@@ -108,3 +108,49 @@ def test_semidefinite_process_noise_reaches_a_definite_p():
 def test_bad_covariances_are_named(bad, message):
     with pytest.raises(CovarianceError, match=f"^Xi .*{message}"):
         check_covariance("Xi", bad, 2)
+
+
+@pytest.mark.parametrize("seed, scale, shift, tau", [(0, 1.0, 0.0, 1e-3), (1, 300.0, 300.0, 1e-3),
+                                                     (4, 3e3, 3e3, 1e-3), (3, 2.0, 0.0, 0.5)])
+def test_the_compiled_doubling_flow_equals_van_loans_block_exponential(seed, scale, shift, tau):
+    """observer/filters/van_loan_kernel.py: the pair (F, Q_d) by a Taylor start and doublings
+    against LyapunovTransition.of (scipy's expm of Van Loan's block), from |A tau| small (no
+    doubling) to |A tau| ~ 1e2 (the car's is 51 in the 1-norm at 1 ms), stable and mildly
+    unstable A (eigenvalues up to ~1 / tau), a semi-definite Theta: within 1e-12 of the
+    largest entry."""
+    from observer.filters.riccati import LyapunovTransition
+    from observer.filters.van_loan_kernel import lyapunov_transition
+
+    a, theta = _random_flow(seed, scale, shift)
+    ref = LyapunovTransition.of(a, theta, tau)
+    f, q_d = lyapunov_transition(a, theta, tau)
+    assert np.abs(f - ref.f).max() <= 1e-12 * np.abs(ref.f).max()
+    assert np.abs(q_d - ref.q_d).max() <= 1e-12 * np.abs(ref.q_d).max()
+    np.testing.assert_array_equal(q_d, q_d.T)
+
+
+def test_the_doubling_flow_stays_exact_where_van_loans_block_loses_q_d():
+    """A stiff stable A (eigenvalues to -70 / tau): Van Loan's block holds exp(-A tau) ~ 1e30
+    and its Q_d = F E12 loses every digit; the doubling keeps Q_d, checked against the
+    Lyapunov equation A Q_d + Q_d A^T = F Theta F^T - Theta, and F against expm(A tau)."""
+    from observer.filters.riccati import LyapunovTransition
+    from observer.filters.van_loan_kernel import lyapunov_transition
+
+    a, theta = _random_flow(2, 5e4, 1e5)
+    tau = 1e-3
+    f, q_d = lyapunov_transition(a, theta, tau)
+    f_exact = la.expm(a * tau)
+    q_exact = la.solve_continuous_lyapunov(a, f_exact @ theta @ f_exact.T - theta)
+    assert np.abs(f - f_exact).max() <= 1e-12 * np.abs(f_exact).max()
+    assert np.abs(q_d - q_exact).max() <= 1e-10 * np.abs(q_exact).max()
+    van_loan = LyapunovTransition.of(a, theta, tau)
+    assert np.abs(van_loan.q_d - q_exact).max() > 1e3 * np.abs(q_exact).max()
+
+
+def _random_flow(seed: int, scale: float, shift: float) -> tuple[np.ndarray, np.ndarray]:
+    """A random 12 x 12 ``A = scale G / sqrt(12) - shift I`` and a rank-6 Theta."""
+    rng = np.random.default_rng(seed)
+    n = 12
+    a = scale * rng.standard_normal((n, n)) / np.sqrt(n) - shift * np.eye(n)
+    g = rng.standard_normal((n, n // 2))
+    return a, g @ g.T

@@ -63,7 +63,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import dataclasses
 
@@ -74,19 +74,22 @@ from observer.filters.filter_interface import (
     Estimate, Innovation, InnovationGate, MeasurementError, Rejection, check_time, gate_rejections, innovation,
     one_blas_thread,
 )
+from observer.filters.coordinate_update_kernel import DONE, coordinate_update
 from observer.filters.gated_measurement_kernel import gated_measurement
 from observer.filters.riccati import (
     LyapunovTransition, check_covariance, check_positive_semidefinite, kalman_gain, riccati_step,
 )
-from observer.compiled_trapezoidal import step_function
+from observer.compiled_trapezoidal import converged_step_result, record_kernel_attempt, step_function
 from observer.filters.refresh_in_parts import RefreshInParts
 from observer.filters.riccati_kernels import measurement_step
 from observer.filters.state_layout import StateLayout
+from observer.filters.van_loan_kernel import lyapunov_transition
 from observer.natural.compiled.dense_kernels import is_positive_definite
-from observer.natural.compiled.kinematics import CompiledMatrixR
+from observer.natural.compiled.kinematics import BlockFactor, CompiledMatrixR
+from observer.natural.compiled.step_kernel import CONTRACTION_LIMIT
 from observer.integrator import TrapezoidalIntegrator
 from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
-from observer.sensors.kinds import coordinate_sensor
+from observer.sensors.kinds import CoordinateSensor, coordinate_sensor
 from observer.sensors.measurement import (
     MeasurementPoint, Sensor, StackedMeasurement, check_sample, sensor_table, stack_measurement,
 )
@@ -249,6 +252,9 @@ class EKFObserver:
     sensors: Sequence[Sensor] | Mapping[str, Sensor] | None = None
     set_inputs: Callable[[float, Any], None] | None = None
     biases: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None
+    #: whether an update of coordinate sensors on the compiled path may be made in one call
+    #: (:meth:`_coordinate_update`, which makes this class's step)
+    _one_call_update: ClassVar[bool] = True
     counters: dict[str, int] = field(default_factory=lambda: {
         "steps": 0, "newton_iterations": 0, "residual_evaluations": 0, "tangent_evaluations": 0,
         "predict_only_steps": 0, "rejected_channels": 0, "newton_failures": 0, "limited_corrections": 0,
@@ -296,10 +302,17 @@ class EKFObserver:
         self._newton_rate: float | None = None   # the last contraction Newton observed (first_theta of the next)
         self._refresh: RefreshInParts | None = None      # a periodic refresh under way
         self._blocks = self._linearization(self.state)
+        self._coordinates = _coordinate_sensors(self.sensors) if (
+            self._one_call_update and isinstance(self.kinematics, CompiledMatrixR) and self.measurement == "continuous"
+            and not bias_index) else None
+        self._coordinate_stacks: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, tuple[str, ...]]] = {}
         if isinstance(self.kinematics, CompiledMatrixR):     # compile (or load) the kernels now, not in an update
             is_positive_definite(np.ascontiguousarray(self.p))
             self._gated_measurement(StackedMeasurement((), np.zeros(0), np.zeros(0), np.zeros((0, ni)), None,
                                                        np.zeros((0, 0)), ()), self._prior(self.t + self.dt, False))
+            if self._coordinates is not None:     # a sample with every channel missing: it only compiles
+                name = next(iter(self._coordinates))
+                self._coordinate_update(self.t, {name: np.full(self._coordinates[name][0].size, np.nan)})
 
     # ------------------------------------------------------------------ model pieces
     def _linearization(self, state: KinematicState) -> Linearization:
@@ -325,7 +338,11 @@ class EKFObserver:
         a[lay.z, lay.w] = np.eye(lay.n_z)
         a[lay.w, lay.z] = dz
         a[lay.w, lay.w] = dw
-        return Linearization(mbar, -mbar @ dz, -mbar @ dw, a, LyapunovTransition.of(a, self.theta, self.dt))
+        if isinstance(self.kinematics, CompiledMatrixR):    # the pair (F, Q_d) by doubling, compiled
+            transition = LyapunovTransition(*lyapunov_transition(a, np.ascontiguousarray(self.theta), self.dt))
+        else:
+            transition = LyapunovTransition.of(a, self.theta, self.dt)
+        return Linearization(mbar, -mbar @ dz, -mbar @ dw, a, transition)
 
     def _jacobian_of_f(self, state: KinematicState, columns: tuple[int, int] | None = None
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -397,6 +414,10 @@ class EKFObserver:
     def _update(self, t: float, sample: dict[str, np.ndarray]) -> Estimate:
         if self.measurement == "discrete":
             return self._discrete_update(t, sample)
+        if sample and self._coordinates is not None:
+            estimate = self._coordinate_update(t, sample)
+            if estimate is not None:
+                return estimate
         prior = self._prior(t)
         notes: list[str] = []
         innov, rejected, stacked = None, (), None
@@ -556,6 +577,61 @@ class EKFObserver:
         d0 = meas.h - meas.c1 @ prior.prediction.z - meas.y
         return d0 if meas.c2 is None else d0 - meas.c2 @ prior.prediction.w
 
+    def _coordinate_update(self, t: float, sample: dict[str, np.ndarray]) -> Estimate | None:
+        """The usual update of coordinate sensors in one compiled call
+        (:func:`~observer.filters.coordinate_update_kernel.coordinate_update`), with the
+        bookkeeping of the general path; None where the general path must make it (nothing
+        has changed then).
+        """
+        k, blocks, s = self.kinematics, self._blocks, self.state
+        index, r_d, names = self._coordinate_stack(tuple(sample))
+        y = np.concatenate([np.asarray(v, dtype=float) for v in sample.values()])
+        drive, rate, acc, inputs = k._inputs_at(t)
+        has_prev, have_last = self._dw_previous is not None, isinstance(k._last_factor, BlockFactor)
+        last = k._last_factor if have_last else BlockFactor.empty(k.compiled, k.arrays)
+        bound = self.gate.sigmas if self.gate.enabled else np.inf
+        c = np.ascontiguousarray
+        status, prior_counts, prior_factor, innovation_arrays, used, p_new, scale, out = coordinate_update(
+            k.compiled, float(t), float(self.dt), drive, rate, acc, inputs,
+            s.q, s.qd, s.c, s.r, c(self.z, dtype=float), c(self.zd, dtype=float), c(self.w, dtype=float),
+            c(self.dw, dtype=float), c(self.dw if self._dw_previous is None else self._dw_previous, dtype=float),
+            has_prev, last.lu, last.piv, last.lower, have_last, index, y, r_d, c(self.p),
+            c(blocks.transition.f), c(blocks.transition.q_d), c(blocks.rkr), c(blocks.rcr), bound,
+            self.max_gain_step, self.max_correction_rate, self.max_correction_acceleration, self.max_velocity_coupling,
+            float(self.acceleration_tol), int(self.max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter,
+            float(first_contraction(self._newton_rate, OBSERVER_CONTRACTION_FLOOR)))
+        if status != DONE:
+            return None
+        # the bookkeeping of the general path: the prediction's kinematics, then the step
+        k.counters["position_solves"] += 1
+        k.counters["position_iterations"] += int(prior_counts[0])
+        k.counters["factorizations"] += int(prior_counts[1])
+        k._last_factor = BlockFactor(k.compiled, *prior_factor)
+        record_kernel_attempt(k, out)
+        step = converged_step_result(k, t, out, blocks, False, int(out[1][5]), out[1])
+        self.counters["residual_evaluations"] += step.residual_evaluations
+        present, nu, s_cov, standardized, accepted, nis = innovation_arrays
+        innov = Innovation(present, nu, s_cov, standardized, accepted, float(nis), names)
+        rejected = gate_rejections(innov, bound)
+        notes = (f"correction limited: measurement covariance inflated by {1.0 / scale:.3g}",) if scale < 1.0 else ()
+        self._commit(t, step, p_new)
+        self.counters["rejected_channels"] += sum(r.reason != "non-finite value" for r in rejected)
+        self.counters["limited_corrections"] += int(scale < 1.0)
+        return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), step.iterations, innov,
+                        rejected, False, notes, float(scale))
+
+    def _coordinate_stack(self, present: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+        """The coordinate index, per-sample covariance and channel names of the sensors
+        ``present`` (in the sample's order), stacked once per combination."""
+        stack = self._coordinate_stacks.get(present)
+        if stack is None:
+            parts = [self._coordinates[name] for name in present]
+            index = np.concatenate([p[0] for p in parts])
+            r_d = la.block_diag(*[p[1] for p in parts])
+            stack = (index, np.ascontiguousarray(r_d), tuple(n for p in parts for n in p[2]))
+            self._coordinate_stacks[present] = stack
+        return stack
+
     def _gated_measurement(self, stacked: StackedMeasurement, prior: _Prior) -> tuple[
             Innovation, tuple[Rejection, ...], np.ndarray, tuple[np.ndarray, np.ndarray, float, np.ndarray]]:
         """The innovation, the gate and :meth:`_measurement` with ``d0`` in one compiled call
@@ -683,6 +759,8 @@ class TwoSizeObserver(EKFObserver):
     (gain, gate, limits, retries) is the n_i observer's.
     """
 
+    _one_call_update: ClassVar[bool] = False     # the one-call update makes the n_i step
+
     def _step_impl(self, t: float, correction: Correction, prior: _Prior) -> StepResult:
         result = two_size_step(self.kinematics, prior.start, t, self.dt, correction, self.acceleration_tol,
                                self.max_iter, self.fd_step, step_label=f" (observer step {self.counters['steps'] + 1})",
@@ -690,6 +768,15 @@ class TwoSizeObserver(EKFObserver):
         self.counters["residual_evaluations"] += result.residual_evaluations
         return StepResult(result.t, result.state, result.z, result.zd, result.w, result.dw, result.iterations,
                           result.residual_evaluations, result.factorizations, self._blocks, False, result.newton_rate)
+
+
+def _coordinate_sensors(sensors: Mapping[str, Sensor]) -> dict[str, tuple[np.ndarray, np.ndarray, tuple[str, ...]]] | None:
+    """For sensors that all read coordinates (``h = q[index]``), each one's index, per-sample
+    covariance and channel names; None if any reads something else."""
+    if not all(isinstance(sensor, CoordinateSensor) for sensor in sensors.values()):
+        return None
+    return {name: (np.asarray(sensor.index, dtype=np.int64), np.asarray(sensor.info.sample_covariance, dtype=float),
+                   tuple(sensor.info.channels)) for name, sensor in sensors.items()}
 
 
 def _bias_states(biases, sensors: Mapping[str, Sensor], first: int

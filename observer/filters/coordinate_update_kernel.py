@@ -1,0 +1,105 @@
+"""One whole continuous EKF update in one compiled call, for coordinate sensors (the paper's).
+
+:meth:`observer.filters.ekf.EKFObserver._update` on the compiled path makes four compiled
+calls with Python between them: the kinematics at the prediction, the sensors there, the
+gated measurement (:mod:`observer.filters.gated_measurement_kernel`) and the trapezoidal
+step (:mod:`observer.natural.compiled.step_kernel`). Where every sensor of the sample reads
+coordinates, ``h = q[index]`` and ``C1 = R[index]`` (``C2 = 0``;
+:class:`~observer.sensors.kinds.CoordinateSensor`), :func:`coordinate_update` makes the
+same calls in the same order inside one kernel::
+
+    prediction       z- = z + dt zd + dt^2/2 dw + dt^2/6 (dw - dw_prev),   w- = 2/dt z- - zhat,
+                     q_guess = q + dt qd + dt^2/2 (R dw + c)                (StepStart.predict)
+    kinematics       at (z-, w-) from q_guess and the last factorization     (Eqs. 4-5)
+    P-               F P F^T + Q_d                                           (the Lyapunov flow)
+    measurement      innovation, gate, Riccati step, gain, correction limit, d0 at x-
+    step             Eq. (19) by Newton-Raphson with K1, K2 of the used channels
+
+and reports a status. Anything but the usual update (no kinematic solution at the
+prediction, every channel rejected, a covariance not positive definite, a Newton-Raphson
+that did not converge) is :data:`GENERAL_PATH`: the observer then makes the update on its
+general path, from the same state (nothing here has changed it), with its notes and retries.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
+from observer.filters.gated_measurement_kernel import gated_measurement
+from observer.natural.compiled import kinematic_kernels as kk
+from observer.natural.compiled.dense_kernels import matvec
+from observer.natural.compiled.step_kernel import CONVERGED, step_kernel
+
+#: coordinate_update's status codes
+DONE, GENERAL_PATH = 0, 1
+
+
+@njit(cache=True)
+def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
+                      q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_prev, has_prev,
+                      l_lu, l_piv, l_lower, has_last,
+                      index, y, r_d, p, f, q_d, rkr, rcr, bound,
+                      max_gain_step, max_rate, max_acceleration, max_coupling,
+                      acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta):
+    """One update (module docstring).
+
+    ``index``: the coordinate of each channel of the sample ``y`` (NaN: missing), ``r_d``
+    their per-sample covariance; the rest as :func:`gated_measurement` and :func:`step_kernel`.
+
+    Returns
+    -------
+    status, (position iterations, factorizations) of the prediction's kinematics, the
+    prediction's factorization ``(lu, piv, lower)``, the innovation ``(present, nu, s,
+    standardized, accepted, nis)``, ``used``, ``p_new``, ``scale`` and the step kernel's output.
+    """
+    ni = z_s.size
+    # ---- prediction (StepStart.predict, the arithmetic of the step kernel's own)
+    qdd = matvec(r_s, dw_s) + c_s
+    zp = z_s + dt * zd_s + 0.5 * dt**2 * dw_s
+    if has_prev:
+        zp = zp + dt**2 / 6.0 * (dw_s - dw_prev)
+    zhat = 2.0 / dt * z_s + zd_s
+    wp = 2.0 / dt * zp - zhat
+    q_guess = q_s + dt * qd_s + 0.5 * dt**2 * qdd
+    status, pit, nfac, q_p, qd_p, c_p, r_p, lu_p, piv_p, lower_p, _ = kk.kinematics(
+        cs, q_guess, zp, wp, drive, drive_rate, drive_acc, l_lu, l_piv, l_lower, has_last, pos_tol, pos_max_iter)
+    prior_counts = np.array([pit, nfac], dtype=np.int64)
+    # ---- P- and the sensors at the prediction
+    p_minus = f @ p @ np.ascontiguousarray(f.T) + q_d
+    p_minus = np.ascontiguousarray(0.5 * (p_minus + p_minus.T))
+    m = index.size
+    h, c1 = np.empty(m), np.empty((m, ni))
+    for a in range(m):
+        h[a] = q_p[index[a]]
+        c1[a] = r_p[index[a]]
+    present, nu, s, standardized, accepted, nis, used, p_new, gain, scale, d0, ok = gated_measurement(
+        p, p_minus, f, q_d, y, h, c1, c1, False, r_d, zp, wp, bound, dt, max_gain_step, max_rate,
+        max_acceleration, max_coupling)
+    innovation = (present, nu, s, standardized, accepted, nis)
+    no_step = step_kernel_empty(ni)
+    if status != kk.CONVERGED or not ok or used.size == 0:
+        return GENERAL_PATH, prior_counts, (lu_p, piv_p, lower_p), innovation, used, p_new, scale, no_step
+    # ---- the step with the Kalman terms of the used channels
+    k1, k2 = np.ascontiguousarray(gain[:ni]), np.ascontiguousarray(gain[ni:2 * ni])
+    c1u = np.empty((used.size, ni))
+    for a in range(used.size):
+        c1u[a] = c1[used[a]]
+    out = step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
+                      q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_prev, has_prev,
+                      k1, k2, c1u, np.zeros((used.size, ni)), False, d0, rkr, rcr,
+                      True, q_p, qd_p, r_p, lu_p, piv_p, lower_p,
+                      lu_p, piv_p, lower_p, True,
+                      acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta)
+    code = DONE if out[0] == CONVERGED else GENERAL_PATH
+    return code, prior_counts, (lu_p, piv_p, lower_p), innovation, used, p_new, scale, out
+
+
+@njit(cache=True)
+def step_kernel_empty(ni):
+    """A step kernel's output where no step was made (the types of :func:`step_kernel`'s)."""
+    z = np.zeros(ni)
+    n0 = np.zeros(0)
+    return (CONVERGED, np.zeros(6, dtype=np.int64), z, z, z, z, n0, n0, n0, np.zeros((0, ni)), n0,
+            np.zeros(0, dtype=np.int64), n0, False, n0, -1.0)
