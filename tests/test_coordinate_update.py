@@ -73,3 +73,28 @@ def test_missing_outlying_and_rejected_samples_are_reported(samples):
     assert estimates[60].rejected[0].reason.startswith("gate")
     assert estimates[90].predict_only and len(estimates[90].rejected) == 14
     assert "every channel rejected: predict-only step" in estimates[90].notes
+
+
+def test_the_one_call_model_step_of_discrete_updates_equals_the_general_path(monkeypatch):
+    """The ESC set (discrete updates of IMU and wheel speeds every few steps, estimated
+    offsets): the model's step and P- in one call (model_step_update) against the general
+    compiled path, over 0.2 s with the start transient."""
+    from observer.car.observe import car_measurements, observe_car
+
+    params = load_parameters(variant="model")
+    truth = simulate_model(load_parameters(), load_maneuver(), 1e-3, t_end=0.2)
+    meas = car_measurements(params, truth, ("accelerometer", "gyro", "wheel_speed"), None, noise=False)
+
+    def run():
+        return observe_car(params, load_maneuver(), truth, "esc", meas, measurement="discrete",
+                           estimate_bias=("accelerometer", "gyro"))
+
+    fast = run()
+    monkeypatch.setattr(ekf.EKFObserver, "_one_call_update", False)
+    general = run()
+    assert fast.counters == general.counters
+    # P- by the kernel's products instead of numpy's: rounding, which the updates' gains carry
+    # into z (measured 3e-12 m)
+    assert np.max(np.abs(fast.z - general.z)) <= 1e-10 * max(1.0, np.max(np.abs(general.z)))
+    assert np.max(np.abs(fast.w - general.w)) <= 1e-8 * max(1.0, np.max(np.abs(general.w)))
+    assert np.max(np.abs(fast.state_std - general.state_std)) <= 1e-10 * np.max(np.abs(general.state_std))

@@ -14,6 +14,7 @@ steps on inputs nobody gave.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -39,7 +40,7 @@ class InputSample:
     def __post_init__(self) -> None:
         for name in ("t", "rack_m", "rack_rate_m_per_s", "rack_acceleration_m_per_s2", "rear_torque_N_m"):
             value = getattr(self, name)
-            if not np.isfinite(value):
+            if not math.isfinite(value):     # math's: a fifth of numpy's cost on a float, once per update
                 raise InputError(f"input {name} = {value!r} at t = {self.t!r} s must be finite")
 
 

@@ -1,4 +1,5 @@
-"""One whole continuous EKF update in one compiled call, for coordinate sensors (the paper's).
+"""EKF updates in one compiled call: a continuous update of coordinate sensors (the paper's),
+and a discrete update's prediction (the model's step and P-).
 
 :meth:`observer.filters.ekf.EKFObserver._update` on the compiled path makes four compiled
 calls with Python between them: the kinematics at the prediction, the sensors there, the
@@ -19,6 +20,7 @@ and reports a status. Anything but the usual update (no kinematic solution at th
 prediction, every channel rejected, a covariance not positive definite, a Newton-Raphson
 that did not converge) is :data:`GENERAL_PATH`: the observer then makes the update on its
 general path, from the same state (nothing here has changed it), with its notes and retries.
+:func:`model_step_update` is the model's step of :func:`step_kernel` with ``P-`` beside it.
 """
 
 from __future__ import annotations
@@ -103,3 +105,27 @@ def step_kernel_empty(ni):
     n0 = np.zeros(0)
     return (CONVERGED, np.zeros(6, dtype=np.int64), z, z, z, z, n0, n0, n0, np.zeros((0, ni)), n0,
             np.zeros(0, dtype=np.int64), n0, False, n0, -1.0)
+
+
+@njit(cache=True)
+def model_step_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
+                      q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_prev, has_prev,
+                      l_lu, l_piv, l_lower, has_last, p, f, q_d, rkr, rcr,
+                      acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta):
+    """The model's own step and ``P- = F P F^T + Q_d`` in one call (a discrete update's
+    prediction, :meth:`~observer.filters.ekf.EKFObserver._discrete_update`).
+
+    Returns ``status`` (:data:`GENERAL_PATH` where Newton did not converge), ``P-`` and the
+    step kernel's output.
+    """
+    ni = z_s.size
+    p_minus = f @ p @ np.ascontiguousarray(f.T) + q_d
+    p_minus = np.ascontiguousarray(0.5 * (p_minus + p_minus.T))
+    none = np.zeros((ni, 0))
+    out = step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
+                      q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_prev, has_prev,
+                      none, none, np.zeros((0, ni)), np.zeros((0, ni)), False, np.zeros(0), rkr, rcr,
+                      False, q_s, qd_s, r_s, np.zeros_like(l_lu), np.zeros_like(l_piv), np.zeros_like(l_lower),
+                      l_lu, l_piv, l_lower, has_last,
+                      acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta)
+    return (DONE if out[0] == CONVERGED else GENERAL_PATH), p_minus, out

@@ -74,7 +74,7 @@ from observer.filters.filter_interface import (
     Estimate, Innovation, InnovationGate, MeasurementError, Rejection, check_time, gate_rejections, innovation,
     one_blas_thread,
 )
-from observer.filters.coordinate_update_kernel import DONE, coordinate_update
+from observer.filters.coordinate_update_kernel import DONE, coordinate_update, model_step_update
 from observer.filters.gated_measurement_kernel import gated_measurement
 from observer.filters.riccati import (
     LyapunovTransition, check_covariance, check_positive_semidefinite, kalman_gain, riccati_step,
@@ -182,7 +182,9 @@ class EKFObserver:
         1: the whole refresh at the refresh step. A refresh costs several updates' work, so
         at one update it is a latency spike; spread, it adds a fraction to each. With
         ``jacobian="eq10"`` the refresh is one part (Eq. 10 has no columns to share out).
-        None (default): ``min(8, refresh_every)``.
+        None (default): ``min(15, refresh_every)``, one column pair per update on the car
+        (on its first 3 s, against 8: p99 latency 0.42 instead of 0.50 ms, 1.331 instead of
+        1.326 Newton iterations per step; one-off runs).
     gate
         The per-channel chi-square gate on the innovations.
     max_gain_step
@@ -271,7 +273,7 @@ class EKFObserver:
         if self.refresh_every < 1:
             raise ValueError(f"refresh_every = {self.refresh_every!r} must be at least 1")
         if self.refresh_spread is None:
-            self.refresh_spread = min(8, self.refresh_every)
+            self.refresh_spread = min(15, self.refresh_every)
         if not (1 <= self.refresh_spread <= self.refresh_every):
             raise ValueError(f"refresh_spread = {self.refresh_spread!r} must be between 1 and "
                              f"refresh_every = {self.refresh_every!r} (a refresh ends before the next begins)")
@@ -313,6 +315,10 @@ class EKFObserver:
             if self._coordinates is not None:     # a sample with every channel missing: it only compiles
                 name = next(iter(self._coordinates))
                 self._coordinate_update(self.t, {name: np.full(self._coordinates[name][0].size, np.nan)})
+            if self.measurement == "discrete" and self._one_call_update:    # the kernel alone: no bookkeeping
+                b, c = self._blocks, np.ascontiguousarray
+                model_step_update(*self._kernel_start(self.t), c(self.p), c(b.transition.f), c(b.transition.q_d),
+                                  c(b.rkr), c(b.rcr), *self._kernel_newton())
 
     # ------------------------------------------------------------------ model pieces
     def _linearization(self, state: KinematicState) -> Linearization:
@@ -482,31 +488,37 @@ class EKFObserver:
         from the position problem seeded at ``x-`` and its accelerations from Eq. (6); if
         that has no solution the sample is dropped (a predict-only step, said in the notes).
         """
-        prior = self._prior(t, kinematics_at_prediction=False)
         notes: list[str] = []
-        try:
-            step = self._step_impl(t, Correction.none(self.layout.n_z), prior)
-        except STEP_FAILURES as exc:
-            step, substeps = self._substepped_prediction(t, exc)
-            notes.append(f"the model's step failed ({exc}); it was made in {substeps} substeps")
-        innov, rejected, used, p_new = None, (), np.empty(0, dtype=int), prior.p_minus
+        one_call = self._model_step_update(t) if self._one_call_update and isinstance(
+            self.kinematics, CompiledMatrixR) else None
+        if one_call is not None:
+            step, p_minus = one_call
+        else:
+            prior = self._prior(t, kinematics_at_prediction=False)
+            p_minus = prior.p_minus
+            try:
+                step = self._step_impl(t, Correction.none(self.layout.n_z), prior)
+            except STEP_FAILURES as exc:
+                step, substeps = self._substepped_prediction(t, exc)
+                notes.append(f"the model's step failed ({exc}); it was made in {substeps} substeps")
+        innov, rejected, used, p_new = None, (), np.empty(0, dtype=int), p_minus
         if sample:
             lay, a = self.layout, step.tangent.a if hasattr(step.tangent, "a") else self._blocks.a
             point = MeasurementPoint(self.kinematics, step.state, step.dw, a[lay.w, lay.z], a[lay.w, lay.w])
             stacked = stack_measurement(self.sensors, sample, point)
             stacked = dataclasses.replace(stacked, h=stacked.h + self._bias_of(stacked))
             c_all = self._c(stacked)
-            s_full = c_all @ prior.p_minus @ c_all.T + stacked.sample_covariance
+            s_full = c_all @ p_minus @ c_all.T + stacked.sample_covariance
             innov, rejected = innovation(stacked.y, stacked.h, s_full, self.gate, stacked.names)
             used = innov.channels[innov.accepted]
         if used.size:
             meas = stacked.rows(used)
             c = self._c(meas)
-            s_used = c @ prior.p_minus @ c.T + meas.sample_covariance
-            gain = la.solve(s_used, c @ prior.p_minus, assume_a="pos").T
+            s_used = c @ p_minus @ c.T + meas.sample_covariance
+            gain = la.solve(s_used, c @ p_minus, assume_a="pos").T
             dx = gain @ (meas.y - meas.h)
             ikc = np.eye(self.layout.size) - gain @ c
-            p_upd = ikc @ prior.p_minus @ ikc.T + gain @ meas.sample_covariance @ gain.T
+            p_upd = ikc @ p_minus @ ikc.T + gain @ meas.sample_covariance @ gain.T
             z, w = step.z + dx[self.layout.z], step.w + dx[self.layout.w]
             b_new = self.b + dx[self.layout.parameters]
             try:
@@ -583,23 +595,15 @@ class EKFObserver:
         bookkeeping of the general path; None where the general path must make it (nothing
         has changed then).
         """
-        k, blocks, s = self.kinematics, self._blocks, self.state
+        k, blocks = self.kinematics, self._blocks
         index, r_d, names = self._coordinate_stack(tuple(sample))
         y = np.concatenate([np.asarray(v, dtype=float) for v in sample.values()])
-        drive, rate, acc, inputs = k._inputs_at(t)
-        has_prev, have_last = self._dw_previous is not None, isinstance(k._last_factor, BlockFactor)
-        last = k._last_factor if have_last else BlockFactor.empty(k.compiled, k.arrays)
         bound = self.gate.sigmas if self.gate.enabled else np.inf
         c = np.ascontiguousarray
         status, prior_counts, prior_factor, innovation_arrays, used, p_new, scale, out = coordinate_update(
-            k.compiled, float(t), float(self.dt), drive, rate, acc, inputs,
-            s.q, s.qd, s.c, s.r, c(self.z, dtype=float), c(self.zd, dtype=float), c(self.w, dtype=float),
-            c(self.dw, dtype=float), c(self.dw if self._dw_previous is None else self._dw_previous, dtype=float),
-            has_prev, last.lu, last.piv, last.lower, have_last, index, y, r_d, c(self.p),
-            c(blocks.transition.f), c(blocks.transition.q_d), c(blocks.rkr), c(blocks.rcr), bound,
-            self.max_gain_step, self.max_correction_rate, self.max_correction_acceleration, self.max_velocity_coupling,
-            float(self.acceleration_tol), int(self.max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter,
-            float(first_contraction(self._newton_rate, OBSERVER_CONTRACTION_FLOOR)))
+            *self._kernel_start(t), index, y, r_d, c(self.p), c(blocks.transition.f), c(blocks.transition.q_d),
+            c(blocks.rkr), c(blocks.rcr), bound, self.max_gain_step, self.max_correction_rate,
+            self.max_correction_acceleration, self.max_velocity_coupling, *self._kernel_newton())
         if status != DONE:
             return None
         # the bookkeeping of the general path: the prediction's kinematics, then the step
@@ -619,6 +623,43 @@ class EKFObserver:
         self.counters["limited_corrections"] += int(scale < 1.0)
         return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), step.iterations, innov,
                         rejected, False, notes, float(scale))
+
+    def _model_step_update(self, t: float) -> tuple[StepResult, np.ndarray] | None:
+        """The model's step from the estimate and ``P-`` in one compiled call
+        (:func:`~observer.filters.coordinate_update_kernel.model_step_update`), with the
+        bookkeeping of the general path; None where Newton did not converge (the general
+        path then makes the step, with its retries, from the unchanged state).
+        """
+        k, blocks = self.kinematics, self._blocks
+        c = np.ascontiguousarray
+        status, p_minus, out = model_step_update(
+            *self._kernel_start(t), c(self.p), c(blocks.transition.f), c(blocks.transition.q_d), c(blocks.rkr),
+            c(blocks.rcr), *self._kernel_newton())
+        if status != DONE:
+            return None
+        record_kernel_attempt(k, out)
+        step = converged_step_result(k, t, out, blocks, False, int(out[1][5]), out[1])
+        self.counters["residual_evaluations"] += step.residual_evaluations
+        return step, p_minus
+
+    def _kernel_start(self, t: float) -> tuple:
+        """The first arguments of the one-call kernels: the system, the inputs at ``t``, the
+        step's start (the estimate) and the kinematics' last factorization."""
+        k, s = self.kinematics, self.state
+        drive, rate, acc, inputs = k._inputs_at(t)
+        have_last = isinstance(k._last_factor, BlockFactor)
+        last = k._last_factor if have_last else BlockFactor.empty(k.compiled, k.arrays)
+        c = np.ascontiguousarray
+        return (k.compiled, float(t), float(self.dt), drive, rate, acc, inputs, s.q, s.qd, s.c, s.r,
+                c(self.z, dtype=float), c(self.zd, dtype=float), c(self.w, dtype=float), c(self.dw, dtype=float),
+                c(self.dw if self._dw_previous is None else self._dw_previous, dtype=float),
+                self._dw_previous is not None, last.lu, last.piv, last.lower, have_last)
+
+    def _kernel_newton(self) -> tuple:
+        """The last arguments of the one-call kernels: the Newton-Raphson's tolerances and limits."""
+        k = self.kinematics
+        return (float(self.acceleration_tol), int(self.max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter,
+                float(first_contraction(self._newton_rate, OBSERVER_CONTRACTION_FLOOR)))
 
     def _coordinate_stack(self, present: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
         """The coordinate index, per-sample covariance and channel names of the sensors

@@ -31,7 +31,7 @@ from observer.natural.compiled.dense_kernels import cholesky_lower, cholesky_sol
 
 
 @njit(cache=True)
-def _row_sum_bound(m):
+def max_row_sum(m):
     """The largest absolute row sum, a bound on the spectral radius."""
     bound = 0.0
     for i in range(m.shape[0]):
@@ -58,7 +58,7 @@ def gain_step_radius(cpc, xi, limit):
         return np.inf
     # the row-sum bound of C K first, as the reference
     ck = cholesky_solve_matrix(xi, np.ascontiguousarray(cpc))[0].T     # (Xi^{-1} C P C^T)^T = C P C^T Xi^{-1}
-    bound = _row_sum_bound(ck)
+    bound = max_row_sum(ck)
     if bound <= limit or bound == 0.0:
         return bound
     if limit > 0.0 and limit < np.inf and cholesky_lower(_symmetric(limit * xi - cpc))[1]:
@@ -103,7 +103,7 @@ def spectral_radius(m, limit):
     """``max |eig(m)|``, or its largest-row-sum bound where the bound is within ``limit``."""
     if m.size == 0:
         return 0.0
-    bound = _row_sum_bound(m)
+    bound = max_row_sum(m)
     if bound <= limit or bound == 0.0:
         return bound
     return min(bound, np.max(np.abs(np.linalg.eigvals(m.astype(np.complex128)))))

@@ -27,20 +27,10 @@ import numpy as np
 from numba import njit
 
 import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
+from observer.filters.riccati_kernels import max_row_sum
 
 #: the largest |A|_1 h of the series' start
 START_NORM = 0.2
-
-
-@njit(cache=True)
-def _one_norm(a):
-    out = 0.0
-    for j in range(a.shape[1]):
-        col = 0.0
-        for i in range(a.shape[0]):
-            col += abs(a[i, j])
-        out = max(out, col)
-    return out
 
 
 @njit(cache=True)
@@ -55,7 +45,7 @@ def _max_abs(a):
 def transition_start(a, theta, tau):
     """``(F_h, Q_h, s)``: the pair at ``h = tau / 2^s`` (module docstring), ``s`` the doublings to make."""
     n = a.shape[0]
-    norm = _one_norm(a) * tau
+    norm = max_row_sum(np.ascontiguousarray(a.T)) * tau     # |A|_1 tau
     s = 0 if norm <= START_NORM else int(math.ceil(math.log2(norm / START_NORM)))
     h = tau / 2.0**s
     a = np.ascontiguousarray(a)

@@ -49,6 +49,17 @@ def expression_value(ex, e, q, out):
 
 
 @njit(cache=True)
+def angle_vectors(ex, e3, q, x, u, a, b, ud, ad, bd):
+    """An angle row's ``u, a, b`` at q and their rates along x (``e3``: the three expression ids)."""
+    expression_value(ex, e3[0], q, u)
+    expression_value(ex, e3[1], q, a)
+    expression_value(ex, e3[2], q, b)
+    expression_rate(ex, e3[0], x, ud)
+    expression_rate(ex, e3[1], x, ad)
+    expression_rate(ex, e3[2], x, bd)
+
+
+@njit(cache=True)
 def _dot3(x, y):
     return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
 
@@ -144,13 +155,7 @@ def acceleration_term(sa, q, qd, drive_acc, out):
     for k in range(driver_rows.size):
         out[driver_rows[k]] -= drive_acc[k]
     for k in range(angle_theta.size):
-        eu, ea, eb = angle_expr[k, 0], angle_expr[k, 1], angle_expr[k, 2]
-        expression_value(ex, eu, q, u)
-        expression_value(ex, ea, q, a)
-        expression_value(ex, eb, q, b)
-        expression_rate(ex, eu, qd, ud)
-        expression_rate(ex, ea, qd, ad)
-        expression_rate(ex, eb, qd, bd)
+        angle_vectors(ex, angle_expr[k], q, qd, u, a, b, ud, ad, bd)
         th = q[angle_theta[k]]
         s, c = math.sin(th), math.cos(th)
         w = qd[angle_theta[k]]

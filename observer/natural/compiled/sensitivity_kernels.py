@@ -48,7 +48,7 @@ import numpy as np
 from numba import njit
 
 import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
-from observer.natural.compiled.constraint_kernels import expression_rate, expression_value, solve_blocks
+from observer.natural.compiled.constraint_kernels import angle_vectors, expression_rate, expression_value, solve_blocks
 
 
 @njit(cache=True)
@@ -72,6 +72,15 @@ def _add_coordinate_row(row, i, g, y, out):
     """``out[row, :] += g Y[i, :]``."""
     for j in range(y.shape[1]):
         out[row, j] += g * y[i, j]
+
+
+@njit(cache=True)
+def _add_angle_row(ex, e3, row, th, gu, ga, gb, gth, scale, y, out):
+    """``out[row] += scale (g_u . U Y + g_a . A Y + g_b . B Y + g_theta Y[theta])`` of an angle row."""
+    _add_expression_row(ex, e3[0], row, gu, scale, y, out)
+    _add_expression_row(ex, e3[1], row, ga, scale, y, out)
+    _add_expression_row(ex, e3[2], row, gb, scale, y, out)
+    _add_coordinate_row(row, th, scale * gth, y, out)
 
 
 @njit(cache=True)
@@ -104,13 +113,7 @@ def hessian_product_into(sa, q, x, y, scale, out):
     for t in range(scalar_row.size):
         _add_coordinate_row(scalar_row[t], scalar_j[t], scale * scalar_v[t] * x[scalar_i[t]], y, out)
     for k in range(angle_theta.size):
-        eu, ea, eb = angle_expr[k, 0], angle_expr[k, 1], angle_expr[k, 2]
-        expression_value(ex, eu, q, u)
-        expression_value(ex, ea, q, a)
-        expression_value(ex, eb, q, b)
-        expression_rate(ex, eu, x, ud)
-        expression_rate(ex, ea, x, ad)
-        expression_rate(ex, eb, x, bd)
+        angle_vectors(ex, angle_expr[k], q, x, u, a, b, ud, ad, bd)
         th = angle_theta[k]
         s, c = math.sin(q[th]), math.cos(q[th])
         w = x[th]
@@ -120,11 +123,7 @@ def hessian_product_into(sa, q, x, y, scale, out):
             gb[i] = -w * s * u[i] + c * ud[i]
         gth = (-w * (_dot3(u, a) * s + _dot3(u, b) * c) + c * (_dot3(ud, a) + _dot3(u, ad))
                - s * (_dot3(ud, b) + _dot3(u, bd)))
-        row = mq + k
-        _add_expression_row(ex, eu, row, gu, scale, y, out)
-        _add_expression_row(ex, ea, row, ga, scale, y, out)
-        _add_expression_row(ex, eb, row, gb, scale, y, out)
-        _add_coordinate_row(row, th, scale * gth, y, out)
+        _add_angle_row(ex, angle_expr[k], mq + k, th, gu, ga, gb, gth, scale, y, out)
 
 
 @njit(cache=True)
@@ -150,13 +149,7 @@ def acceleration_term_derivative_into(sa, q, qd, y, scale, out):
     ud, ad, bd = np.empty(3), np.empty(3), np.empty(3)
     gu, ga, gb = np.empty(3), np.empty(3), np.empty(3)
     for k in range(angle_theta.size):
-        eu, ea, eb = angle_expr[k, 0], angle_expr[k, 1], angle_expr[k, 2]
-        expression_value(ex, eu, q, u)
-        expression_value(ex, ea, q, a)
-        expression_value(ex, eb, q, b)
-        expression_rate(ex, eu, qd, ud)
-        expression_rate(ex, ea, qd, ad)
-        expression_rate(ex, eb, qd, bd)
+        angle_vectors(ex, angle_expr[k], q, qd, u, a, b, ud, ad, bd)
         th = angle_theta[k]
         s, c = math.sin(q[th]), math.cos(q[th])
         w = qd[th]
@@ -168,11 +161,7 @@ def acceleration_term_derivative_into(sa, q, qd, y, scale, out):
         gth = (-w2 * (_dot3(u, a) * c - _dot3(u, b) * s)
                - 2.0 * w * (s * (_dot3(ud, a) + _dot3(u, ad)) + c * (_dot3(ud, b) + _dot3(u, bd)))
                + 2.0 * (c * _dot3(ud, ad) - s * _dot3(ud, bd)))
-        row = mq + k
-        _add_expression_row(ex, eu, row, gu, scale, y, out)
-        _add_expression_row(ex, ea, row, ga, scale, y, out)
-        _add_expression_row(ex, eb, row, gb, scale, y, out)
-        _add_coordinate_row(row, th, scale * gth, y, out)
+        _add_angle_row(ex, angle_expr[k], mq + k, th, gu, ga, gb, gth, scale, y, out)
 
 
 @njit(cache=True)
