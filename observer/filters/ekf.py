@@ -75,7 +75,7 @@ from observer.filters.filter_interface import (
     one_blas_thread,
 )
 from observer.filters.coordinate_update_kernel import DONE, coordinate_update, model_step_update
-from observer.filters.gated_measurement_kernel import gated_measurement
+from observer.filters.gated_measurement_kernel import gated_discrete_measurement, gated_measurement
 from observer.filters.riccati import (
     LyapunovTransition, check_covariance, check_positive_semidefinite, kalman_gain, riccati_step,
 )
@@ -319,6 +319,9 @@ class EKFObserver:
                 b, c = self._blocks, np.ascontiguousarray
                 model_step_update(*self._kernel_start(self.t), c(self.p), c(b.transition.f), c(b.transition.q_d),
                                   c(b.rkr), c(b.rcr), *self._kernel_newton())
+            if self.measurement == "discrete":
+                gated_discrete_measurement(np.ascontiguousarray(self.p), np.zeros(0), np.zeros(0),
+                                           np.zeros((0, self.layout.size)), np.zeros((0, 0)), np.inf)
 
     # ------------------------------------------------------------------ model pieces
     def _linearization(self, state: KinematicState) -> Linearization:
@@ -508,17 +511,21 @@ class EKFObserver:
             stacked = stack_measurement(self.sensors, sample, point)
             stacked = dataclasses.replace(stacked, h=stacked.h + self._bias_of(stacked))
             c_all = self._c(stacked)
-            s_full = c_all @ p_minus @ c_all.T + stacked.sample_covariance
-            innov, rejected = innovation(stacked.y, stacked.h, s_full, self.gate, stacked.names)
-            used = innov.channels[innov.accepted]
+            if isinstance(self.kinematics, CompiledMatrixR):    # the same steps in one compiled call
+                innov, rejected, used, dx, p_upd = self._gated_discrete_measurement(stacked, c_all, p_minus)
+            else:
+                s_full = c_all @ p_minus @ c_all.T + stacked.sample_covariance
+                innov, rejected = innovation(stacked.y, stacked.h, s_full, self.gate, stacked.names)
+                used = innov.channels[innov.accepted]
+                if used.size:
+                    meas = stacked.rows(used)
+                    c = self._c(meas)
+                    s_used = c @ p_minus @ c.T + meas.sample_covariance
+                    gain = la.solve(s_used, c @ p_minus, assume_a="pos").T
+                    dx = gain @ (meas.y - meas.h)
+                    ikc = np.eye(self.layout.size) - gain @ c
+                    p_upd = ikc @ p_minus @ ikc.T + gain @ meas.sample_covariance @ gain.T
         if used.size:
-            meas = stacked.rows(used)
-            c = self._c(meas)
-            s_used = c @ p_minus @ c.T + meas.sample_covariance
-            gain = la.solve(s_used, c @ p_minus, assume_a="pos").T
-            dx = gain @ (meas.y - meas.h)
-            ikc = np.eye(self.layout.size) - gain @ c
-            p_upd = ikc @ p_minus @ ikc.T + gain @ meas.sample_covariance @ gain.T
             z, w = step.z + dx[self.layout.z], step.w + dx[self.layout.w]
             b_new = self.b + dx[self.layout.parameters]
             try:
@@ -623,6 +630,23 @@ class EKFObserver:
         self.counters["limited_corrections"] += int(scale < 1.0)
         return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), step.iterations, innov,
                         rejected, False, notes, float(scale))
+
+    def _gated_discrete_measurement(self, stacked: StackedMeasurement, c_all: np.ndarray, p_minus: np.ndarray
+                                    ) -> tuple[Innovation, tuple[Rejection, ...], np.ndarray, np.ndarray, np.ndarray]:
+        """The discrete update's innovation, gate and Kalman update in one compiled call
+        (:func:`~observer.filters.gated_measurement_kernel.gated_discrete_measurement`).
+
+        Returns the innovation, the rejections, the channels used, ``dx`` and the Joseph-form P.
+        """
+        bound = self.gate.sigmas if self.gate.enabled else np.inf
+        c = np.ascontiguousarray
+        (present, nu, s, standardized, accepted, nis, used, _, dx, p_upd, ok) = gated_discrete_measurement(
+            c(p_minus), c(stacked.y, dtype=float), c(stacked.h, dtype=float), c(c_all),
+            c(stacked.sample_covariance, dtype=float), bound)
+        if not ok:
+            raise np.linalg.LinAlgError("the innovation covariance of the used channels is not positive definite")
+        innov = Innovation(present, nu, s, standardized, accepted, float(nis), stacked.names)
+        return innov, gate_rejections(innov, bound), used, dx, p_upd
 
     def _model_step_update(self, t: float) -> tuple[StepResult, np.ndarray] | None:
         """The model's step from the estimate and ``P-`` in one compiled call

@@ -1,4 +1,5 @@
-"""The measurement part of a continuous EKF update in one compiled call (the compiled path).
+"""The measurement part of an EKF update in one compiled call (the compiled path): continuous
+(:func:`gated_measurement`) and discrete (:func:`gated_discrete_measurement`).
 
 What :meth:`observer.filters.ekf.EKFObserver._update` does between the sensors' stack and
 the trapezoidal step, with :func:`observer.filters.filter_interface.innovation`,
@@ -26,7 +27,7 @@ from numba import njit
 
 import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
 from observer.filters.riccati_kernels import measurement_step
-from observer.natural.compiled.dense_kernels import lu_factor, lu_solve, matmul
+from observer.natural.compiled.dense_kernels import cholesky_solve_matrix, lu_factor, lu_solve, matmul, matvec
 
 
 @njit(cache=True)
@@ -127,3 +128,68 @@ def gated_measurement(p, p_minus, f, q_d, y, h, c1, c2, use_c2, r_d, z_pred, w_p
     p_new, gain, scale, ok = measurement_step(p, f, q_d, cu, xi, delta, c2u, use_c2, nz, dt, max_gain_step,
                                               max_rate, max_acceleration, max_coupling)
     return present, nu, s, standardized, accepted, nis, used, p_new, gain, scale, d0, ok
+
+
+@njit(cache=True)
+def gated_discrete_measurement(p_minus, y, h, c, r_d, bound):
+    """A discrete update's innovation, gate and Kalman update (the discrete observer's,
+    :meth:`~observer.filters.ekf.EKFObserver._discrete_update`), in the same order::
+
+        S = C P- C^T + R_d over the present channels, nu = y - h, standardized, accepted, nis
+        K = P- C_U^T S_UU^{-1},   dx = K (y_U - h_U),
+        P = (I - K C_U) P- (I - K C_U)^T + K R_UU K^T           (Joseph form)
+
+    over the used channels U; ``c`` is C of every channel of the sample (state size columns).
+
+    Returns
+    -------
+    present, nu, s, standardized, accepted, nis, used, gain, dx, p_update, ok
+        ``ok`` False: ``S_UU`` is not positive definite.
+    """
+    m, size = y.size, p_minus.shape[0]
+    count = 0
+    for i in range(m):
+        if np.isfinite(y[i]):
+            count += 1
+    present = np.empty(count, dtype=np.int64)
+    count = 0
+    for i in range(m):
+        if np.isfinite(y[i]):
+            present[count] = i
+            count += 1
+    cp = _rows(c, present)
+    pc = np.ascontiguousarray(matmul(cp, p_minus).T)                   # P- C^T (P- symmetric)
+    s = matmul(cp, pc) + _block(r_d, present)
+    nu, standardized = np.empty(count), np.empty(count)
+    accepted = np.empty(count, dtype=np.bool_)
+    n_acc = 0
+    for a in range(count):
+        nu[a] = y[present[a]] - h[present[a]]
+        standardized[a] = nu[a] / math.sqrt(s[a, a])
+        accepted[a] = abs(standardized[a]) <= bound
+        n_acc += accepted[a]
+    acc, used = np.empty(n_acc, dtype=np.int64), np.empty(n_acc, dtype=np.int64)
+    n_acc = 0
+    for a in range(count):
+        if accepted[a]:
+            acc[n_acc], used[n_acc] = a, present[a]
+            n_acc += 1
+    nis = 0.0
+    gain, dx, p_update = np.zeros((size, n_acc)), np.zeros(size), p_minus.copy()
+    if n_acc == 0:
+        return present, nu, s, standardized, accepted, nis, used, gain, dx, p_update, True
+    s_aa = _block(s, acc)
+    nu_a = np.empty(n_acc)
+    for a in range(n_acc):
+        nu_a[a] = nu[acc[a]]
+    lu, piv, ok = lu_factor(s_aa)
+    nis = nu_a @ lu_solve(lu, piv, nu_a) if ok else np.inf
+    cu = _rows(c, used)
+    kt, ok = cholesky_solve_matrix(s_aa, np.ascontiguousarray(matmul(cu, p_minus)))     # S^-1 C P- = K^T
+    if not ok:
+        return present, nu, s, standardized, accepted, nis, used, gain, dx, p_update, False
+    gain = np.ascontiguousarray(kt.T)
+    dx = matvec(gain, nu_a)
+    ikc = np.eye(size) - matmul(gain, cu)
+    p_update = ikc @ p_minus @ np.ascontiguousarray(ikc.T) + gain @ _block(r_d, used) @ kt
+    return present, nu, s, standardized, accepted, nis, used, gain, dx, p_update, True

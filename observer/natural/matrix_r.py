@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from observer.natural import sensitivities
 from observer.natural.dense_solvers import CholeskyFactor, LUFactor
 from observer.natural.multibody import MultibodySystem
 
@@ -205,13 +204,31 @@ class MatrixR:
         return r.T @ self.system.mass @ r, r.T @ kr, r.T @ cr
 
     def velocity_sensitivity(self, state: KinematicState) -> np.ndarray:
-        """``V = dqd/dz`` at fixed w (:func:`observer.natural.sensitivities.velocity_sensitivity`)."""
-        return sensitivities.velocity_sensitivity(self, state)
+        """``V = dqd/dz`` at fixed w, ``(n, n_i)``: ``Phi_d V[id] = -B(qd, R)``
+        (:mod:`observer.natural.sensitivities` gives the equations)."""
+        return self._dependent_rows(state, -self.system.hessian_product(state.q, state.qd, state.r))
 
     def acceleration_sensitivities(self, state: KinematicState, zdd: np.ndarray, v: np.ndarray | None = None
                                    ) -> tuple[np.ndarray, np.ndarray]:
-        """``W_z = dqdd/dz``, ``W_w = dqdd/dw`` (:func:`observer.natural.sensitivities.acceleration_sensitivities`)."""
-        return sensitivities.acceleration_sensitivities(self, state, zdd, v)
+        """``W_z = dqdd/dz`` (fixed w, zdd) and ``W_w = dqdd/dw`` (fixed zdd), each ``(n, n_i)``:
+        ``Phi_d W_z[id] = -[B(qdd, R) + T_q R + 2 B(qd, V)]`` and ``W_w = 2 V`` (its right-hand
+        side is twice V's, and the factor 2 is exact through the solve); ``v``: V at the same
+        state, if already computed (:mod:`observer.natural.sensitivities`)."""
+        q, qd, r = state.q, state.qd, state.r
+        if v is None:
+            v = self.velocity_sensitivity(state)
+        qdd = r @ zdd + state.c
+        rhs = (self.system.hessian_product(q, qdd, r) + self.system.acceleration_term_derivative(q, qd, state.t, r)
+               + 2.0 * self.system.hessian_product(q, qd, v))
+        return self._dependent_rows(state, -rhs), 2.0 * v
+
+    def _dependent_rows(self, state: KinematicState, rhs: np.ndarray) -> np.ndarray:
+        """The full ``(n, k)`` matrix with rows id ``Phi_d^{-1} rhs`` and rows iz zero."""
+        if state.factor is None:
+            raise ValueError("sensitivities need a state from MatrixR.kinematics() or at_configuration()")
+        out = np.zeros((self.system.n, rhs.shape[1]))
+        out[self.id] = self._solve(state.factor, rhs)
+        return out
 
     def accelerations(self, state: KinematicState) -> np.ndarray:
         """Eq. (6): ``zdd = Mbar^{-1} Qbar``; a singular Mbar raises."""

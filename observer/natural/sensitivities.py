@@ -24,41 +24,22 @@ kinematic problems).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
-if TYPE_CHECKING:     # matrix_r offers these functions as methods: no import at run time
-    from observer.natural.matrix_r import KinematicState, MatrixR
-
-
-def _dependent_rows(kinematics: MatrixR, state: KinematicState, rhs: np.ndarray) -> np.ndarray:
-    """The full ``(n, k)`` matrix with rows id ``Phi_d^{-1} rhs`` and rows iz zero."""
-    if state.factor is None:
-        raise ValueError("sensitivities need a state from MatrixR.kinematics() or at_configuration()")
-    out = np.zeros((kinematics.system.n, rhs.shape[1]))
-    out[kinematics.id] = kinematics._solve(state.factor, rhs)
-    return out
+from observer.natural.matrix_r import KinematicState, MatrixR
 
 
 def velocity_sensitivity(kinematics: MatrixR, state: KinematicState) -> np.ndarray:
-    """``V = dqd/dz`` at fixed independent velocities w, ``(n, n_i)``."""
-    b = kinematics.system.hessian_product(state.q, state.qd, state.r)
-    return _dependent_rows(kinematics, state, -b)
+    """``V = dqd/dz`` at fixed independent velocities w, ``(n, n_i)``
+    (:meth:`~observer.natural.matrix_r.MatrixR.velocity_sensitivity`: compiled on the compiled path)."""
+    return kinematics.velocity_sensitivity(state)
 
 
 def acceleration_sensitivities(kinematics: MatrixR, state: KinematicState, zdd: np.ndarray,
                                v: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``W_z = dqdd/dz`` (fixed w, zdd) and ``W_w = dqdd/dw`` (fixed zdd), each ``(n, n_i)``.
+    """``W_z = dqdd/dz`` (fixed w, zdd) and ``W_w = dqdd/dw`` (fixed zdd), each ``(n, n_i)``
+    (:meth:`~observer.natural.matrix_r.MatrixR.acceleration_sensitivities`).
 
     ``v``: :func:`velocity_sensitivity` at the same state, if already computed.
     """
-    system = kinematics.system
-    q, qd, r = state.q, state.qd, state.r
-    if v is None:
-        v = velocity_sensitivity(kinematics, state)
-    qdd = r @ zdd + state.c
-    w_w = _dependent_rows(kinematics, state, -2.0 * system.hessian_product(q, qd, r))
-    rhs = (system.hessian_product(q, qdd, r) + system.acceleration_term_derivative(q, qd, state.t, r)
-           + 2.0 * system.hessian_product(q, qd, v))
-    return _dependent_rows(kinematics, state, -rhs), w_w
+    return kinematics.acceleration_sensitivities(state, zdd, v)
