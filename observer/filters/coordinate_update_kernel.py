@@ -57,6 +57,7 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     standardized, accepted, nis)``, ``used``, ``p_new``, ``scale`` and the step kernel's output.
     """
     ni = z_s.size
+    yes, no = _flags(ni)
     # ---- prediction (StepStart.predict, the arithmetic of the step kernel's own)
     qdd = matvec(r_s, dw_s) + c_s
     zp = z_s + dt * zd_s + 0.5 * dt**2 * dw_s
@@ -77,7 +78,7 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
         h[a] = q_p[index[a]]
         c1[a] = r_p[index[a]]
     present, nu, s, standardized, accepted, nis, used, p_new, gain, scale, d0, ok = gated_measurement(
-        p, p_minus, f, q_d, y, h, c1, c1, False, r_d, zp, wp, bound, dt, max_gain_step, max_rate,
+        p, p_minus, f, q_d, y, h, c1, c1, no, r_d, zp, wp, bound, dt, max_gain_step, max_rate,
         max_acceleration, max_coupling)
     innovation = (present, nu, s, standardized, accepted, nis)
     no_step = step_kernel_empty(ni)
@@ -90,12 +91,19 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
         c1u[a] = c1[used[a]]
     out = step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
                       q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_prev, has_prev,
-                      k1, k2, c1u, np.zeros((used.size, ni)), False, d0, rkr, rcr,
-                      True, q_p, qd_p, r_p, lu_p, piv_p, lower_p,
-                      lu_p, piv_p, lower_p, True,
+                      k1, k2, c1u, np.zeros((used.size, ni)), no, d0, rkr, rcr,
+                      yes, q_p, qd_p, r_p, lu_p, piv_p, lower_p,
+                      lu_p, piv_p, lower_p, yes,
                       acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta)
     code = DONE if out[0] == CONVERGED else GENERAL_PATH
     return code, prior_counts, (lu_p, piv_p, lower_p), innovation, used, p_new, scale, out
+
+
+@njit(cache=True)
+def _flags(n):
+    """``True, False`` as run-time booleans (``n >= 0``): a literal True or False passed on
+    makes numba compile the callee once more, for that literal."""
+    return n >= 0, n < 0
 
 
 @njit(cache=True)
@@ -119,13 +127,14 @@ def model_step_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     step kernel's output.
     """
     ni = z_s.size
+    _, no = _flags(ni)
     p_minus = f @ p @ np.ascontiguousarray(f.T) + q_d
     p_minus = np.ascontiguousarray(0.5 * (p_minus + p_minus.T))
     none = np.zeros((ni, 0))
     out = step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
                       q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_prev, has_prev,
-                      none, none, np.zeros((0, ni)), np.zeros((0, ni)), False, np.zeros(0), rkr, rcr,
-                      False, q_s, qd_s, r_s, np.zeros_like(l_lu), np.zeros_like(l_piv), np.zeros_like(l_lower),
+                      none, none, np.zeros((0, ni)), np.zeros((0, ni)), no, np.zeros(0), rkr, rcr,
+                      no, q_s, qd_s, r_s, np.zeros_like(l_lu), np.zeros_like(l_piv), np.zeros_like(l_lower),
                       l_lu, l_piv, l_lower, has_last,
                       acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta)
     return (DONE if out[0] == CONVERGED else GENERAL_PATH), p_minus, out

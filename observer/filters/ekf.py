@@ -310,6 +310,8 @@ class EKFObserver:
         self._coordinate_stacks: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, tuple[str, ...]]] = {}
         if isinstance(self.kinematics, CompiledMatrixR):     # compile (or load) the kernels now, not in an update
             is_positive_definite(np.ascontiguousarray(self.p))
+            if any(sensor.level >= 1 for sensor in self.sensors.values()):
+                self.kinematics.warm_up_sensitivities(self.state)
             self._gated_measurement(StackedMeasurement((), np.zeros(0), np.zeros(0), np.zeros((0, ni)), None,
                                                        np.zeros((0, 0)), ()), self._prior(self.t + self.dt, False))
             if self._coordinates is not None:     # a sample with every channel missing: it only compiles

@@ -31,6 +31,15 @@ from observer.natural.compiled.dense_kernels import cholesky_solve_matrix, lu_fa
 
 
 @njit(cache=True)
+def _dot(x, y):
+    """``x . y`` by a loop (a vector ``@`` costs its own compilation of BLAS's dot)."""
+    out = 0.0
+    for i in range(x.size):
+        out += x[i] * y[i]
+    return out
+
+
+@njit(cache=True)
 def _rows(m, index):
     out = np.empty((index.size, m.shape[1]))
     for a in range(index.size):
@@ -106,7 +115,7 @@ def gated_measurement(p, p_minus, f, q_d, y, h, c1, c2, use_c2, r_d, z_pred, w_p
             nu_a[a] = nu[acc[a]]
         lu, piv, ok = lu_factor(_block(s, acc))
         if ok:
-            nis = nu_a @ lu_solve(lu, piv, nu_a)
+            nis = _dot(nu_a, lu_solve(lu, piv, nu_a))
         else:
             nis = np.inf
     cu, c2u = _rows(c, used), _rows(c2, used) if use_c2 else np.zeros((n_acc, nz))
@@ -117,10 +126,10 @@ def gated_measurement(p, p_minus, f, q_d, y, h, c1, c2, use_c2, r_d, z_pred, w_p
         delta[a] = h[used[a]] - y[used[a]]
     for a in range(n_acc):
         acc_d = h[used[a]]
-        acc_d -= c1u[a] @ z_pred
+        acc_d -= _dot(c1u[a], z_pred)
         d0[a] = acc_d - y[used[a]]
         if use_c2:
-            d0[a] -= c2u[a] @ w_pred
+            d0[a] -= _dot(c2u[a], w_pred)
     if n_acc == 0:
         return present, nu, s, standardized, accepted, nis, used, p_minus.copy(), np.zeros((p.shape[0], 0)), \
             1.0, d0, True
@@ -183,7 +192,7 @@ def gated_discrete_measurement(p_minus, y, h, c, r_d, bound):
     for a in range(n_acc):
         nu_a[a] = nu[acc[a]]
     lu, piv, ok = lu_factor(s_aa)
-    nis = nu_a @ lu_solve(lu, piv, nu_a) if ok else np.inf
+    nis = _dot(nu_a, lu_solve(lu, piv, nu_a)) if ok else np.inf
     cu = _rows(c, used)
     kt, ok = cholesky_solve_matrix(s_aa, np.ascontiguousarray(matmul(cu, p_minus)))     # S^-1 C P- = K^T
     if not ok:

@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
-from observer.natural.compiled.dense_kernels import cholesky_lower, cholesky_solve_matrix, lower_solve, matmul
+from observer.natural.compiled.dense_kernels import cholesky_lower, cholesky_solve_matrix, lower_solve, matmul, matvec
 
 
 @njit(cache=True)
@@ -141,8 +141,8 @@ def measurement_step(p, f, q_d, c, xi, delta, c2, use_c2, nz, dt, max_gain_step,
         kz, kw = np.ascontiguousarray(gain[:nz]), np.ascontiguousarray(gain[nz:2 * nz])
         cpc = matmul(c, np.ascontiguousarray(cp.T))
         excess = max(dt * gain_step_radius(cpc, xs, max_gain_step / dt) / max_gain_step,
-                     np.max(np.abs(kz @ delta)) / max_rate if delta.size else 0.0,
-                     np.max(np.abs(kw @ delta)) / max_acceleration if delta.size else 0.0)
+                     np.max(np.abs(matvec(kz, delta))) / max_rate if delta.size else 0.0,
+                     np.max(np.abs(matvec(kw, delta))) / max_acceleration if delta.size else 0.0)
         if use_c2:
             excess = max(excess, spectral_radius(np.ascontiguousarray(kz) @ c2, max_coupling) / max_coupling)
         if excess <= 1.0 + 1e-6 or attempt == 3:

@@ -45,7 +45,7 @@ def _max_abs(a):
 def transition_start(a, theta, tau):
     """``(F_h, Q_h, s)``: the pair at ``h = tau / 2^s`` (module docstring), ``s`` the doublings to make."""
     n = a.shape[0]
-    norm = max_row_sum(np.ascontiguousarray(a.T)) * tau     # |A|_1 tau
+    norm = max_row_sum(a.T) * tau     # |A|_1 tau (a.T as the gain limit passes it: one compilation)
     s = 0 if norm <= START_NORM else int(math.ceil(math.log2(norm / START_NORM)))
     h = tau / 2.0**s
     a = np.ascontiguousarray(a)

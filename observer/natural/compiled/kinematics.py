@@ -88,10 +88,14 @@ class CompiledMatrixR(MatrixR):
             kk.project(self.compiled, r, c, applied_forces(self.compiled, inputs, q, qd))
             kk.moved_velocity(self.compiled, q, qd, r, zd0, zd0)
             warm_up_step(self.compiled, q, qd, c, r, np.ascontiguousarray(q[a.iz]), drive, inputs, empty)
-            v = sk.velocity_sensitivity(self.compiled, q, qd, r, out[7], out[8], out[9])
-            sk.acceleration_sensitivities(self.compiled, q, qd, c, r, v, out[7], out[8], out[9])
         except (ValueError, ArithmeticError):
             pass    # the values do not matter here, only that every kernel was compiled
+
+    def warm_up_sensitivities(self, state: KinematicState) -> None:
+        """Compile (or load) the sensitivity kernels now, at ``state``: for an observer whose
+        sensors read velocities or accelerations (the others, and the model, never call them)."""
+        v = self.velocity_sensitivity(state)
+        self.acceleration_sensitivities(state, np.zeros(self.n_independent), v)
 
     # ---------------------------------------------------------------- time inputs
     def _inputs_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
