@@ -15,7 +15,9 @@ over ``--formulation-t-end`` seconds. Profiles of the model and of the observer 
 Online latency: each observer fed one sample at a time, as from a live sensor stream, over
 the whole maneuver (``--observer-t-end`` to shorten both observers' runs); the wall-clock time of each update
 gives its median, 90th and 99th percentiles and maximum, the share of updates that miss
-the ``dt`` deadline, and the cost of the steps that refresh the linearization (A, Eq. 9).
+the ``dt`` deadline, and the cost of the updates that complete a refresh of the
+linearization (A, Eq. 9, and its P flow; its forward differences are spread over the
+updates before, ``EKFObserver.refresh_spread``).
 
 Start-up: the time of a fresh process that builds the car and runs a few model steps and
 observer updates, with an empty compilation cache (cold: numba compiles every kernel) and
@@ -326,7 +328,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         latency_line("paper's 14 sensors", lmed),
         latency_line("esc set", elmed),
         "",
-        f"Paper observer: the {lmed['refreshing_updates']:.0f} updates that refresh the linearization take "
+        f"Paper observer: the {lmed['refreshing_updates']:.0f} updates that complete a refresh of the linearization take "
         f"{1e3 * lmed.get('median_refreshing_s', float('nan')):.2f} ms (others {1e3 * lmed['median_other_s']:.3f} ms), "
         f"{100 * lmed['share_of_time_in_refreshing_updates']:.0f} % of the time.",
         "",
