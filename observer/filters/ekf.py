@@ -182,9 +182,13 @@ class EKFObserver:
         1: the whole refresh at the refresh step. A refresh costs several updates' work, so
         at one update it is a latency spike; spread, it adds a fraction to each. With
         ``jacobian="eq10"`` the refresh is one part (Eq. 10 has no columns to share out).
-        None (default): ``min(15, refresh_every)``, one column pair per update on the car
-        (on its first 3 s, against 8: p99 latency 0.42 instead of 0.50 ms, 1.331 instead of
-        1.326 Newton iterations per step; one-off runs).
+        None (default): ``min(15, refresh_every)`` for continuous measurements, one column
+        pair per update on the car (on its first 3 s, against 8: p99 latency 0.42 instead of
+        0.50 ms, 1.331 instead of 1.326 Newton iterations per step); ``min(4, refresh_every)``
+        for discrete ones, whose samples come every few steps and read A through their C
+        (an accelerometer's ``dzdd/dx``), so that A's age counts more: on the esc set
+        (iso3888, seed 0, one-off runs) the speed's RMS error is 0.071 m/s refreshed at once,
+        0.073 spread over 4, 0.076 over 8 and 0.095 over 15.
     gate
         The per-channel chi-square gate on the innovations.
     max_gain_step
@@ -273,7 +277,7 @@ class EKFObserver:
         if self.refresh_every < 1:
             raise ValueError(f"refresh_every = {self.refresh_every!r} must be at least 1")
         if self.refresh_spread is None:
-            self.refresh_spread = min(15, self.refresh_every)
+            self.refresh_spread = min(15 if self.measurement == "continuous" else 4, self.refresh_every)
         if not (1 <= self.refresh_spread <= self.refresh_every):
             raise ValueError(f"refresh_spread = {self.refresh_spread!r} must be between 1 and "
                              f"refresh_every = {self.refresh_every!r} (a refresh ends before the next begins)")
