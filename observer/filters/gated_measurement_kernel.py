@@ -40,6 +40,44 @@ def _dot(x, y):
 
 
 @njit(cache=True)
+def _present(y):
+    """The indices of the finite channels of ``y``."""
+    count = 0
+    for i in range(y.size):
+        if np.isfinite(y[i]):
+            count += 1
+    present = np.empty(count, dtype=np.int64)
+    count = 0
+    for i in range(y.size):
+        if np.isfinite(y[i]):
+            present[count] = i
+            count += 1
+    return present
+
+
+@njit(cache=True)
+def _gate(y, h, s, present, bound):
+    """``nu = y - h``, ``nu / sqrt(diag S)`` and the gate over the ``present`` channels; returns
+    ``nu, standardized, accepted`` and the accepted ones as positions in ``present`` and as channels."""
+    count = present.size
+    nu, standardized = np.empty(count), np.empty(count)
+    accepted = np.empty(count, dtype=np.bool_)
+    n_acc = 0
+    for a in range(count):
+        nu[a] = y[present[a]] - h[present[a]]
+        standardized[a] = nu[a] / math.sqrt(s[a, a])
+        accepted[a] = abs(standardized[a]) <= bound
+        n_acc += accepted[a]
+    acc, used = np.empty(n_acc, dtype=np.int64), np.empty(n_acc, dtype=np.int64)
+    n_acc = 0
+    for a in range(count):
+        if accepted[a]:
+            acc[n_acc], used[n_acc] = a, present[a]
+            n_acc += 1
+    return nu, standardized, accepted, acc, used
+
+
+@njit(cache=True)
 def _rows(m, index):
     out = np.empty((index.size, m.shape[1]))
     for a in range(index.size):
@@ -75,39 +113,15 @@ def gated_measurement(p, p_minus, f, q_d, y, h, c1, c2, use_c2, r_d, z_pred, w_p
         channels, and ``d0`` there (``ok`` False: a covariance was not positive definite).
     """
     m, nz = y.size, z_pred.size
-    count = 0
-    for i in range(m):
-        if np.isfinite(y[i]):
-            count += 1
-    present = np.empty(count, dtype=np.int64)
-    count = 0
-    for i in range(m):
-        if np.isfinite(y[i]):
-            present[count] = i
-            count += 1
+    present = _present(y)
     c = np.zeros((m, 2 * nz))
     c[:, :nz] = c1
     if use_c2:
         c[:, nz:] = c2
     cp = _rows(c, present)
     s = matmul(cp, np.ascontiguousarray(matmul(cp, p_minus).T)) + _block(r_d, present)   # C P- C^T + R_d
-    nu = np.empty(count)
-    standardized = np.empty(count)
-    accepted = np.empty(count, dtype=np.bool_)
-    n_acc = 0
-    for a in range(count):
-        nu[a] = y[present[a]] - h[present[a]]
-        standardized[a] = nu[a] / math.sqrt(s[a, a])
-        accepted[a] = abs(standardized[a]) <= bound
-        n_acc += accepted[a]
-    acc = np.empty(n_acc, dtype=np.int64)
-    used = np.empty(n_acc, dtype=np.int64)
-    n_acc = 0
-    for a in range(count):
-        if accepted[a]:
-            acc[n_acc] = a
-            used[n_acc] = present[a]
-            n_acc += 1
+    nu, standardized, accepted, acc, used = _gate(y, h, s, present, bound)
+    n_acc = acc.size
     nis = 0.0
     if n_acc:
         nu_a = np.empty(n_acc)
@@ -155,34 +169,13 @@ def gated_discrete_measurement(p_minus, y, h, c, r_d, bound):
     present, nu, s, standardized, accepted, nis, used, gain, dx, p_update, ok
         ``ok`` False: ``S_UU`` is not positive definite.
     """
-    m, size = y.size, p_minus.shape[0]
-    count = 0
-    for i in range(m):
-        if np.isfinite(y[i]):
-            count += 1
-    present = np.empty(count, dtype=np.int64)
-    count = 0
-    for i in range(m):
-        if np.isfinite(y[i]):
-            present[count] = i
-            count += 1
+    size = p_minus.shape[0]
+    present = _present(y)
     cp = _rows(c, present)
     pc = np.ascontiguousarray(matmul(cp, p_minus).T)                   # P- C^T (P- symmetric)
     s = matmul(cp, pc) + _block(r_d, present)
-    nu, standardized = np.empty(count), np.empty(count)
-    accepted = np.empty(count, dtype=np.bool_)
-    n_acc = 0
-    for a in range(count):
-        nu[a] = y[present[a]] - h[present[a]]
-        standardized[a] = nu[a] / math.sqrt(s[a, a])
-        accepted[a] = abs(standardized[a]) <= bound
-        n_acc += accepted[a]
-    acc, used = np.empty(n_acc, dtype=np.int64), np.empty(n_acc, dtype=np.int64)
-    n_acc = 0
-    for a in range(count):
-        if accepted[a]:
-            acc[n_acc], used[n_acc] = a, present[a]
-            n_acc += 1
+    nu, standardized, accepted, acc, used = _gate(y, h, s, present, bound)
+    n_acc = acc.size
     nis = 0.0
     gain, dx, p_update = np.zeros((size, n_acc)), np.zeros(size), p_minus.copy()
     if n_acc == 0:
