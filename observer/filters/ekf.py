@@ -81,7 +81,6 @@ from observer.filters.riccati import (
 )
 from observer.compiled_trapezoidal import converged_step_result, record_kernel_attempt, step_function
 from observer.filters.refresh_in_parts import RefreshInParts
-from observer.filters.riccati_kernels import measurement_step
 from observer.filters.state_layout import StateLayout
 from observer.filters.van_loan_kernel import lyapunov_transition
 from observer.natural.compiled.dense_kernels import is_positive_definite
@@ -727,7 +726,8 @@ class EKFObserver:
         return innov, gate_rejections(innov, bound), used, (p_new, gain, float(scale), d0)
 
     def _measurement(self, meas: StackedMeasurement, prior: _Prior) -> tuple[np.ndarray, np.ndarray, float]:
-        """P at the new instant and the gain for the channels of ``meas``, with the correction limit.
+        """P at the new instant and the gain for the channels of ``meas``, with the correction limit
+        (the reference path; the compiled one makes these steps in :meth:`_gated_measurement`).
 
         Returns ``P``, ``K = P C^T (Xi / s)^{-1}`` with ``Xi = R_d dt``, and ``s``.
         """
@@ -735,17 +735,6 @@ class EKFObserver:
         xi = meas.sample_covariance * self.dt
         delta = meas.h - meas.y           # Delta at the prediction
         blocks, lay = self._blocks, self.layout
-        if isinstance(self.kinematics, CompiledMatrixR):     # the same steps in one compiled call
-            c2 = np.zeros((meas.size, lay.n_z)) if meas.c2 is None else meas.c2
-            p_new, gain, scale, ok = measurement_step(
-                np.ascontiguousarray(self.p), np.ascontiguousarray(blocks.transition.f),
-                np.ascontiguousarray(blocks.transition.q_d), np.ascontiguousarray(c), np.ascontiguousarray(xi),
-                np.ascontiguousarray(delta, dtype=float), np.ascontiguousarray(c2, dtype=float), meas.c2 is not None,
-                lay.n_z, self.dt, self.max_gain_step, self.max_correction_rate, self.max_correction_acceleration,
-                self.max_velocity_coupling)
-            if not ok:
-                raise np.linalg.LinAlgError("a covariance of the Riccati step is not positive definite")
-            return p_new, gain, scale
         scale = 1.0
         for attempt in range(4):   # the gain grows a little as P shrinks less: check again
             p_new = riccati_step(self.p, blocks.a, c, self.theta, xi / scale, self.dt, blocks.transition)

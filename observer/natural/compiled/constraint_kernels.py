@@ -60,7 +60,8 @@ def angle_vectors(ex, e3, q, x, u, a, b, ud, ad, bd):
 
 
 @njit(cache=True)
-def _dot3(x, y):
+def dot3(x, y):
+    """``x . y`` of two 3-vectors."""
     return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
 
 
@@ -77,7 +78,7 @@ def phi(sa, q, drive, out):
     for t in range(dot_row.size):
         expression_value(ex, dot_a[t], q, a)
         expression_value(ex, dot_b[t], q, b)
-        out[dot_row[t]] += dot_factor[t] * _dot3(a, b)
+        out[dot_row[t]] += dot_factor[t] * dot3(a, b)
     for t in range(scalar_row.size):
         out[scalar_row[t]] += 0.5 * scalar_v[t] * q[scalar_i[t]] * q[scalar_j[t]]
     for k in range(driver_rows.size):
@@ -87,7 +88,7 @@ def phi(sa, q, drive, out):
         expression_value(ex, angle_expr[k, 1], q, a)
         expression_value(ex, angle_expr[k, 2], q, b)
         th = q[angle_theta[k]]
-        out[mq + k] = _dot3(u, a) * math.sin(th) + _dot3(u, b) * math.cos(th)
+        out[mq + k] = dot3(u, a) * math.sin(th) + dot3(u, b) * math.cos(th)
 
 
 @njit(cache=True)
@@ -132,7 +133,7 @@ def phi_q(sa, q, jac):
         _add_gradient(ex, angle_expr[k, 0], row, 1.0, wu, jac)
         _add_gradient(ex, angle_expr[k, 1], row, 1.0, wa, jac)
         _add_gradient(ex, angle_expr[k, 2], row, 1.0, wb, jac)
-        jac[row, angle_theta[k]] += _dot3(u, a) * c - _dot3(u, b) * s
+        jac[row, angle_theta[k]] += dot3(u, a) * c - dot3(u, b) * s
 
 
 @njit(cache=True)
@@ -149,7 +150,7 @@ def acceleration_term(sa, q, qd, drive_acc, out):
     for t in range(dot_row.size):
         expression_rate(ex, dot_a[t], qd, ad)
         expression_rate(ex, dot_b[t], qd, bd)
-        out[dot_row[t]] += 2.0 * dot_factor[t] * _dot3(ad, bd)
+        out[dot_row[t]] += 2.0 * dot_factor[t] * dot3(ad, bd)
     for t in range(scalar_row.size):
         out[scalar_row[t]] += scalar_v[t] * qd[scalar_i[t]] * qd[scalar_j[t]]
     for k in range(driver_rows.size):
@@ -159,9 +160,9 @@ def acceleration_term(sa, q, qd, drive_acc, out):
         th = q[angle_theta[k]]
         s, c = math.sin(th), math.cos(th)
         w = qd[angle_theta[k]]
-        out[mq + k] = (-w * w * (_dot3(u, a) * s + _dot3(u, b) * c)
-                       + 2.0 * w * (c * (_dot3(ud, a) + _dot3(u, ad)) - s * (_dot3(ud, b) + _dot3(u, bd)))
-                       + 2.0 * (s * _dot3(ud, ad) + c * _dot3(ud, bd)))
+        out[mq + k] = (-w * w * (dot3(u, a) * s + dot3(u, b) * c)
+                       + 2.0 * w * (c * (dot3(ud, a) + dot3(u, ad)) - s * (dot3(ud, b) + dot3(u, bd)))
+                       + 2.0 * (s * dot3(ud, ad) + c * dot3(ud, bd)))
 
 
 @njit(cache=True)

@@ -48,12 +48,9 @@ import numpy as np
 from numba import njit
 
 import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
-from observer.natural.compiled.constraint_kernels import angle_vectors, expression_rate, expression_value, solve_blocks
-
-
-@njit(cache=True)
-def _dot3(x, y):
-    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
+from observer.natural.compiled.constraint_kernels import (
+    dot3, angle_vectors, expression_rate, expression_value, solve_blocks,
+)
 
 
 @njit(cache=True)
@@ -121,8 +118,8 @@ def hessian_product_into(sa, q, x, y, scale, out):
             gu[i] = w * (c * a[i] - s * b[i]) + s * ad[i] + c * bd[i]
             ga[i] = w * c * u[i] + s * ud[i]
             gb[i] = -w * s * u[i] + c * ud[i]
-        gth = (-w * (_dot3(u, a) * s + _dot3(u, b) * c) + c * (_dot3(ud, a) + _dot3(u, ad))
-               - s * (_dot3(ud, b) + _dot3(u, bd)))
+        gth = (-w * (dot3(u, a) * s + dot3(u, b) * c) + c * (dot3(ud, a) + dot3(u, ad))
+               - s * (dot3(ud, b) + dot3(u, bd)))
         _add_angle_row(ex, angle_expr[k], mq + k, th, gu, ga, gb, gth, scale, y, out)
 
 
@@ -158,9 +155,9 @@ def acceleration_term_derivative_into(sa, q, qd, y, scale, out):
             gu[i] = -w2 * (s * a[i] + c * b[i]) + 2.0 * w * (c * ad[i] - s * bd[i])
             ga[i] = -w2 * s * u[i] + 2.0 * w * c * ud[i]
             gb[i] = -w2 * c * u[i] - 2.0 * w * s * ud[i]
-        gth = (-w2 * (_dot3(u, a) * c - _dot3(u, b) * s)
-               - 2.0 * w * (s * (_dot3(ud, a) + _dot3(u, ad)) + c * (_dot3(ud, b) + _dot3(u, bd)))
-               + 2.0 * (c * _dot3(ud, ad) - s * _dot3(ud, bd)))
+        gth = (-w2 * (dot3(u, a) * c - dot3(u, b) * s)
+               - 2.0 * w * (s * (dot3(ud, a) + dot3(u, ad)) + c * (dot3(ud, b) + dot3(u, bd)))
+               + 2.0 * (c * dot3(ud, ad) - s * dot3(ud, bd)))
         _add_angle_row(ex, angle_expr[k], mq + k, th, gu, ga, gb, gth, scale, y, out)
 
 
