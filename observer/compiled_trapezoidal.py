@@ -57,8 +57,8 @@ def compiled_trapezoidal_step(
     if has_first:
         f_args = (first.q, first.qd, first.r, first.factor.lu, first.factor.piv, first.factor.lower)
     else:
-        empty = BlockFactor.empty(k.compiled, k.arrays)
-        f_args = (s.q, s.qd, s.r, empty.lu, empty.piv, empty.lower)
+        none = k._no_factor
+        f_args = (s.q, s.qd, s.r, none.lu, none.piv, none.lower)
     refreshed = tangent is None
     if tangent is None:
         tangent = refresh_tangent(_trial_state(k, start, t, dt, correction, prediction, predicted_state))
@@ -70,7 +70,7 @@ def compiled_trapezoidal_step(
                 break
             tangent, refreshed = refresh_tangent(_trial_state(k, start, t, dt, correction, prediction,
                                                               predicted_state)), True
-        last = k._last_factor if isinstance(k._last_factor, BlockFactor) else BlockFactor.empty(k.compiled, k.arrays)
+        last = k._last_factor if isinstance(k._last_factor, BlockFactor) else k._no_factor
         out = step_kernel(
             k.compiled, float(t), float(dt), drive, rate, acc, inputs,
             s.q, s.qd, s.c, s.r, _f(start.z), _f(start.zd), _f(start.w), _f(start.dw), _f(dw_prev), has_prev,

@@ -36,6 +36,7 @@ KERNEL_SOURCES = (
     _OBSERVER / "car" / "tire_kernel.py",
     _OBSERVER / "kernel_cache.py",
     _OBSERVER / "natural" / "newton_rule.py",
+    _OBSERVER / "natural" / "step_prediction.py",
     _VEHICLE / "tire.py",
 )
 

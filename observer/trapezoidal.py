@@ -52,6 +52,7 @@ import numpy as np
 from observer.natural.dense_solvers import LUFactor
 from observer.natural.matrix_r import KinematicState, MatrixR
 from observer.natural.newton_rule import CONTINUE, CONVERGED, newton_verdict
+from observer.natural.step_prediction import predicted_positions
 
 
 class NewtonError(RuntimeError):
@@ -89,17 +90,15 @@ def position_tolerance(acceleration_tol: float, dt: float, z: np.ndarray) -> np.
 
 def predict_positions(z: np.ndarray, zd: np.ndarray, zdd: np.ndarray, zdd_previous: np.ndarray | None,
                       dt: float) -> np.ndarray:
-    """Newton's starting point for ``z_{n+1}``: a Taylor step to third order.
-
-    ``z + dt zd + dt^2/2 zdd + dt^3/6 (zdd - zdd_{n-1}) / dt``, the jerk by a backward
-    difference (second order without ``zdd_previous``, at the first step). Its error,
-    O(dt^4) instead of O(dt^3), is what the first Newton correction removes; the smaller
-    it is, the fewer iterations reach the tolerance.
+    """Newton's starting point for ``z_{n+1}``: the trapezoidal rule's z_{n+1} with ``zdd_{n+1}``
+    extrapolated linearly, ``z + dt zd + dt^2/2 zdd + dt^2/4 (zdd - zdd_previous)``
+    (:mod:`observer.natural.step_prediction`, which the compiled kernels share; without
+    ``zdd_previous``, at the first step, ``zdd_{n+1} ~ zdd``). Its error, ``dt^4/4`` times the
+    fourth derivative, is what the first Newton correction removes; the smaller it is, the
+    fewer iterations reach the tolerance.
     """
-    pred = z + dt * zd + 0.5 * dt**2 * zdd
-    if zdd_previous is not None:
-        pred = pred + dt**2 / 6.0 * (zdd - zdd_previous)
-    return pred
+    has_previous = zdd_previous is not None
+    return predicted_positions(z, zd, zdd, zdd_previous if has_previous else zdd, has_previous, dt)
 
 
 class NewtonResult(NamedTuple):
@@ -184,7 +183,7 @@ def newton(
 class Prediction(NamedTuple):
     """The model's prediction of ``t_{n+1}`` from a :class:`StepStart` (Eqs. 14-15)."""
 
-    z: np.ndarray            # Taylor prediction of z (Newton's start)
+    z: np.ndarray            # prediction of z (Newton's start, predict_positions)
     w: np.ndarray            # 2/dt z- - zhat: the trapezoidal w at z- without correction
     q_guess: np.ndarray      # seed of the position problems
     zhat: np.ndarray         # Eq. (15): 2/dt z_n + zd_n
@@ -207,7 +206,7 @@ class StepStart:
     dw_previous: np.ndarray | None = None
 
     def predict(self, dt: float) -> Prediction:
-        """Taylor steps of z and q (Newton's starts) and the history terms of Eq. (15)."""
+        """The predictions of z and q (Newton's starts) and the history terms of Eq. (15)."""
         s = self.state
         qdd = s.r @ self.dw + s.c
         z = predict_positions(self.z, self.zd, self.dw, self.dw_previous, dt)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from observer.integrator import ROUNDOFF, TrapezoidalIntegrator, newton, position_tolerance
+from observer.integrator import ROUNDOFF, TrapezoidalIntegrator, newton, position_tolerance, predict_positions
 from observer.natural.mechanisms import four_bar
 
 THETA0 = np.pi / 2
@@ -137,3 +137,51 @@ def test_an_observers_first_correction_at_its_observed_contraction_keeps_it_on_t
     assert np.abs(z - z_exact).max() < 5e-9
     assert np.abs(w - w_exact).max() < 5e-6
     assert iterations[500:].mean() < 1.5
+
+
+def _trapezoidal_sequence(acceleration, dt: float, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """z, zd, zdd of the trapezoidal rule (Eqs. 14-17) on ``z'' = acceleration(t)``, from rest at 0."""
+    t = dt * np.arange(steps + 1)
+    zdd = acceleration(t)
+    zd = np.concatenate([[0.0], np.cumsum(0.5 * dt * (zdd[:-1] + zdd[1:]))])
+    z = np.concatenate([[0.0], np.cumsum(0.5 * dt * (zd[:-1] + zd[1:]))])
+    return z, zd, zdd
+
+
+def test_prediction_is_the_trapezoidal_step_where_the_accelerations_are_linear_in_time():
+    """predict_positions aims at the trapezoidal z_{n+1} (observer.natural.step_prediction):
+    for accelerations linear in t, the linear extrapolation of zdd is exact and so is the
+    prediction; a Taylor step to third order of the exact solution would miss it by the
+    rule's local error dt^3/12 z''' (here 1/12 of 2 dt^3)."""
+    dt = 1e-2
+    z, zd, zdd = _trapezoidal_sequence(lambda t: 0.5 + 2.0 * t, dt, 10)
+    for n in range(1, 10):
+        pred = predict_positions(z[n:n + 1], zd[n:n + 1], zdd[n:n + 1], zdd[n - 1:n], dt)
+        assert pred[0] == pytest.approx(z[n + 1], abs=1e-15)
+        taylor = z[n] + dt * zd[n] + 0.5 * dt**2 * zdd[n] + dt**2 / 6.0 * (zdd[n] - zdd[n - 1])
+        assert abs(taylor - z[n + 1]) == pytest.approx(2.0 * dt**3 / 12.0, rel=1e-6)
+
+
+def test_prediction_error_falls_at_fourth_order():
+    """Against the trapezoidal z_{n+1} of z'' = sin(5 t): dt^4/4 z'''' at leading order."""
+    errors = []
+    for dt in (4e-3, 2e-3, 1e-3):
+        z, zd, zdd = _trapezoidal_sequence(lambda t: np.sin(5.0 * t), dt, int(round(0.4 / dt)))
+        n = len(z) - 2
+        pred = predict_positions(z[n:n + 1], zd[n:n + 1], zdd[n:n + 1], zdd[n - 1:n], dt)[0]
+        errors.append(abs(pred - z[n + 1]))
+        assert errors[-1] == pytest.approx(dt**4 / 4.0 * 25.0 * abs(np.sin(5.0 * 0.4)), rel=0.05)
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all(np.abs(orders - 4.0) < 0.1), orders
+
+
+def test_the_cars_model_steps_in_one_newton_iteration():
+    """With the trapezoidal prediction the car's model converges at its first correction on
+    nearly every step of the maneuver's first 2 s (1.00 iterations per step over 3 s in a
+    one-off run; 1.30 with a Taylor step to third order)."""
+    from observer.car.simulate import simulate_model
+    from vehicle.maneuver import load_maneuver
+    from vehicle.parameters import load_parameters
+
+    run = simulate_model(load_parameters(variant="model"), load_maneuver(), 1e-3, t_end=2.0)
+    assert run.newton_iterations / run.steps < 1.05

@@ -24,9 +24,10 @@ def test_every_module_with_cached_kernels_is_a_kernel_source():
             if "cache=True" in path.read_text():
                 assert path.resolve() in files, f"{path} has cached kernels but is not in KERNEL_SOURCES"
     # compiled from sources without cached kernels of their own: the tire law into
-    # tire_kernel, the Newton stopping rule into step_kernel
+    # tire_kernel, the Newton stopping rule and the prediction into step_kernel
     assert (ROOT / "vehicle" / "tire.py").resolve() in files
     assert (ROOT / "observer" / "natural" / "newton_rule.py").resolve() in files
+    assert (ROOT / "observer" / "natural" / "step_prediction.py").resolve() in files
 
 
 def test_kernels_use_the_project_stamp():

@@ -9,7 +9,7 @@ coordinates, ``h = q[index]`` and ``C1 = R[index]`` (``C2 = 0``;
 :class:`~observer.sensors.kinds.CoordinateSensor`), :func:`coordinate_update` makes the
 same calls in the same order inside one kernel::
 
-    prediction       z- = z + dt zd + dt^2/2 dw + dt^2/6 (dw - dw_prev),   w- = 2/dt z- - zhat,
+    prediction       z- = z + dt zd + dt^2/2 dw + dt^2/4 (dw - dw_prev),   w- = 2/dt z- - zhat,
                      q_guess = q + dt qd + dt^2/2 (R dw + c)                (StepStart.predict)
     kinematics       at (z-, w-) from q_guess and the last factorization     (Eqs. 4-5)
     P-               F P F^T + Q_d                                           (the Lyapunov flow)
@@ -32,7 +32,7 @@ import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source,
 from observer.filters.gated_measurement_kernel import gated_measurement
 from observer.natural.compiled import kinematic_kernels as kk
 from observer.natural.compiled.dense_kernels import matvec
-from observer.natural.compiled.step_kernel import CONVERGED, step_kernel
+from observer.natural.compiled.step_kernel import CONVERGED, _predicted_positions, step_kernel
 
 #: coordinate_update's status codes
 DONE, GENERAL_PATH = 0, 1
@@ -60,9 +60,7 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     yes, no = _flags(ni)
     # ---- prediction (StepStart.predict, the arithmetic of the step kernel's own)
     qdd = matvec(r_s, dw_s) + c_s
-    zp = z_s + dt * zd_s + 0.5 * dt**2 * dw_s
-    if has_prev:
-        zp = zp + dt**2 / 6.0 * (dw_s - dw_prev)
+    zp = _predicted_positions(z_s, zd_s, dw_s, dw_prev, has_prev, dt)
     zhat = 2.0 / dt * z_s + zd_s
     wp = 2.0 / dt * zp - zhat
     q_guess = q_s + dt * qd_s + 0.5 * dt**2 * qdd

@@ -36,7 +36,7 @@ into it.
 Robustness (see :mod:`observer.filters.filter_interface` for what every update guarantees)
 ------------------------------------------------------------------------------------------
 * Innovation: against the model's prediction ``x- = (z-, w-)`` of this instant (the
-  Taylor step of :func:`~observer.trapezoidal.predict_positions`, ``w-`` its trapezoidal
+  prediction of :func:`~observer.trapezoidal.predict_positions`, ``w-`` its trapezoidal
   velocity) with the covariance ``S = C P- C^T + R_d``, ``P- = F P F^T + Q_d`` the
   Lyapunov flow over the step. Channels beyond the gate are left out of this step.
 * Correction limit. The trapezoidal rule on ``dz/dt = w - K1 Delta`` multiplies an error
@@ -677,7 +677,7 @@ class EKFObserver:
         k, s = self.kinematics, self.state
         drive, rate, acc, inputs = k._inputs_at(t)
         have_last = isinstance(k._last_factor, BlockFactor)
-        last = k._last_factor if have_last else BlockFactor.empty(k.compiled, k.arrays)
+        last = k._last_factor if have_last else k._no_factor
         c = np.ascontiguousarray
         return (k.compiled, float(t), float(self.dt), drive, rate, acc, inputs, s.q, s.qd, s.c, s.r,
                 c(self.z, dtype=float), c(self.zd, dtype=float), c(self.w, dtype=float), c(self.dw, dtype=float),

@@ -70,6 +70,9 @@ class CompiledMatrixR(MatrixR):
         self.forces: ForceArrays = force_arrays(self.system.forces)
         self.compiled = compiled_system(self.arrays, self.forces)
         self._last_factor = None
+        # what the kernels take where there is no factorization yet: read, never written
+        # (solve_position copies a factorization before it factors anew)
+        self._no_factor = BlockFactor.empty(self.compiled, self.arrays)
         self._time_key: float | None = None
         self.warm_up()
 
@@ -126,7 +129,7 @@ class CompiledMatrixR(MatrixR):
     def solve_position(self, q_guess: np.ndarray, z: np.ndarray, t: float) -> tuple[np.ndarray, int]:
         """As :meth:`MatrixR.solve_position` (modified Newton from the last factorization)."""
         drive = self._inputs_at(t)[0]
-        last = self._last_factor if isinstance(self._last_factor, BlockFactor) else BlockFactor.empty(self.compiled, self.arrays)
+        last = self._last_factor if isinstance(self._last_factor, BlockFactor) else self._no_factor
         self.counters["position_solves"] += 1
         status, it, factorizations, q, res = kk.solve_position(
             self.compiled, np.ascontiguousarray(q_guess, dtype=float), np.ascontiguousarray(z, dtype=float), drive,
@@ -142,7 +145,7 @@ class CompiledMatrixR(MatrixR):
         then Eqs. 4-5 at its solution), in one compiled call (:func:`~observer.natural.compiled.kinematic_kernels.kinematics`)."""
         drive, rate, acc, _ = self._inputs_at(t)
         have = isinstance(self._last_factor, BlockFactor)
-        last = self._last_factor if have else BlockFactor.empty(self.compiled, self.arrays)
+        last = self._last_factor if have else self._no_factor
         self.counters["position_solves"] += 1
         z = np.ascontiguousarray(z, dtype=float)
         status, it, factorizations, q, qd, c, r, lu, piv, lower, res = kk.kinematics(

@@ -15,13 +15,15 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from observer.natural import newton_rule
+from observer.natural import newton_rule, step_prediction
 from observer.natural.compiled import kinematic_kernels as kk
 from observer.natural.compiled.dense_kernels import lu_factor, lu_solve, lu_solve_matrix, matmul, matvec
 from observer.natural.compiled.force_kernels import applied_forces
 
 # the reference's stopping rule, compiled from its own source (cached as part of step_kernel)
 _newton_verdict = njit(newton_rule.newton_verdict)
+# the reference's prediction of z_{n+1}, compiled from its own source
+_predicted_positions = njit(step_prediction.predicted_positions)
 
 #: a position correction below ROUNDOFF |z| is rounding noise (observer.trapezoidal.ROUNDOFF)
 ROUNDOFF = 16.0 * np.finfo(float).eps
@@ -63,9 +65,7 @@ def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     eye = np.eye(ni)
     # ---- prediction (StepStart.predict)
     qdd = matvec(r_s, dw_s) + c_s
-    zp = z_s + dt * zd_s + 0.5 * dt**2 * dw_s
-    if has_prev:
-        zp = zp + dt**2 / 6.0 * (dw_s - dw_prev)
+    zp = _predicted_positions(z_s, zd_s, dw_s, dw_prev, has_prev, dt)
     zhat = 2.0 / dt * z_s + zd_s
     q_guess = q_s + dt * qd_s + 0.5 * dt**2 * qdd
     what = 2.0 / dt * w_s + dw_s
