@@ -225,3 +225,26 @@ def test_inputs_set_anew_for_the_same_instant_are_seen(car_pair):
         car.inputs.set(InputSample(0.0, 0.0, 0.0, 0.0, torque))
         reference = car.system.applied_forces_one_by_one(state.q, state.qd, 0.0)
         assert rel(fast.applied_forces(state.q, state.qd, 0.0), reference) < 1e-12
+
+
+
+def test_accelerations_see_a_force_element_added_after_build():
+    """The compiled Eq. (6) lays the force elements out again when one is added to the built
+    system, as applied_forces does: a spring from the pendulum's tip to a ground point
+    changes zdd, on both paths alike."""
+    from observer.natural.coordinates import constant
+    from observer.natural.forces import PointSpringDamper
+
+    mech = pendulum()
+    ref = mech.kinematics
+    fast = compiled_kinematics(ref)
+    q0 = mech.system.coordinates.initial_vector()
+    z, zd = np.array([0.7]), np.array([1.5])
+    before = fast.accelerations(fast.kinematics(q0, z, zd, 0.0))
+    bar = mech.system.bodies[0]
+    mech.system.forces.append(PointSpringDamper(bar.point((1.0, 0.0, 0.0)), constant((2.0, 0.0, 0.0)),
+                                                500.0, 3.0, 0.0, 0.5))
+    s_ref, s_fast = ref.kinematics(q0, z, zd, 0.0), fast.kinematics(q0, z, zd, 0.0)
+    after = fast.accelerations(s_fast)
+    assert abs(after[0] - before[0]) > 1.0
+    assert rel(after, ref.accelerations(s_ref)) < 1e-10

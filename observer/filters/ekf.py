@@ -835,7 +835,7 @@ def _coordinate_sensors(sensors: Mapping[str, Sensor]) -> dict[str, tuple[np.nda
     covariance and channel names; None if any reads something else."""
     if not all(isinstance(sensor, CoordinateSensor) for sensor in sensors.values()):
         return None
-    return {name: (np.asarray(sensor.index, dtype=np.int64), np.asarray(sensor.info.sample_covariance, dtype=float),
+    return {name: (np.asarray(sensor.index, dtype=np.int64), np.array(sensor.info.sample_covariance, dtype=float),
                    tuple(sensor.info.channels)) for name, sensor in sensors.items()}
 
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -40,6 +41,12 @@ def _selection(index: tuple[int, ...], n: int) -> np.ndarray:
     out = np.zeros((len(index), n))
     out[np.arange(len(index)), list(index)] = 1.0
     return out
+
+
+def _constant(a: np.ndarray) -> np.ndarray:
+    """``a`` made read-only: a constant partial built once and handed out to every caller."""
+    a.setflags(write=False)
+    return a
 
 
 def _check_size(info: SensorInfo, size: int, what: str) -> None:
@@ -59,11 +66,15 @@ class CoordinateSensor:
     def __post_init__(self) -> None:
         _check_size(self.info, len(self.index), "index")
 
+    @cached_property
+    def _h_q(self) -> np.ndarray:
+        return _constant(_selection(self.index, self.n))
+
     def output(self, q, qd, qdd) -> np.ndarray:
         return q[list(self.index)]
 
     def partials(self, q, qd, qdd):
-        return _selection(self.index, self.n), None, None
+        return self._h_q, None, None
 
 
 @dataclass(frozen=True)
@@ -78,11 +89,15 @@ class CoordinateRateSensor:
     def __post_init__(self) -> None:
         _check_size(self.info, len(self.index), "index")
 
+    @cached_property
+    def _partials(self) -> tuple[np.ndarray, np.ndarray, None]:
+        return _constant(np.zeros((len(self.index), self.n))), _constant(_selection(self.index, self.n)), None
+
     def output(self, q, qd, qdd) -> np.ndarray:
         return qd[list(self.index)]
 
     def partials(self, q, qd, qdd):
-        return np.zeros((len(self.index), self.n)), _selection(self.index, self.n), None
+        return self._partials
 
 
 @dataclass(frozen=True)
@@ -173,18 +188,23 @@ class BodyAccelerometer:
     def __post_init__(self) -> None:
         _check_size(self.info, 3, "an accelerometer")
 
-    @property
+    @cached_property
     def point(self) -> Linear3:
+        """``r_P = C_P q + c_P`` (the body and the point are fixed: built once)."""
         return self.body.point(self.local_point)
+
+    @cached_property
+    def _point_matrix(self) -> np.ndarray:
+        """``C_P`` (3 x n), constant."""
+        return _constant(self.point.matrix(self.n))
 
     def output(self, q, qd, qdd) -> np.ndarray:
         rel = self.point.rate(qdd) - np.asarray(self.gravity)
         return np.array([_block(q, s) @ rel for s in self.body.axes])
 
     def partials(self, q, qd, qdd):
-        point = self.point
-        rel = point.rate(qdd) - np.asarray(self.gravity)
-        c_p = point.matrix(self.n)
+        rel = self.point.rate(qdd) - np.asarray(self.gravity)
+        c_p = self._point_matrix
         h_q, h_qdd = np.zeros((3, self.n)), np.zeros((3, self.n))
         for k, s in enumerate(self.body.axes):
             h_q[k, s:s + 3] += rel

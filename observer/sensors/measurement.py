@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Protocol
 
 import numpy as np
@@ -65,12 +66,14 @@ class SensorInfo:
     def size(self) -> int:
         return len(self.channels)
 
-    @property
+    @cached_property
     def sample_covariance(self) -> np.ndarray:
-        """``R_d``, the covariance of one sample: ``diag(noise_std^2)`` unless given in full."""
-        if self.covariance is not None:
-            return self.covariance
-        return np.diag(np.square(self.noise_std))
+        """``R_d``, the covariance of one sample: ``diag(noise_std^2)`` unless given in full
+        (built once, read-only)."""
+        cov = np.array(self.covariance if self.covariance is not None else np.diag(np.square(self.noise_std)),
+                       dtype=float)
+        cov.setflags(write=False)
+        return cov
 
 
 class Sensor(Protocol):

@@ -207,19 +207,37 @@ class CompiledMatrixR(MatrixR):
         return state
 
     # ---------------------------------------------------------------- dynamics
-    def applied_forces(self, q: np.ndarray, qd: np.ndarray, t: float) -> np.ndarray:
-        """``Q(q, qd, t)`` by the compiled force kernels."""
-        if len(self.system.forces) != self._force_count:   # an element was added after build()
+    def _follow_force_elements(self) -> None:
+        """Lay the force elements out again if one was added after build()."""
+        if len(self.system.forces) != self._force_count:
             self.forces = force_arrays(self.system.forces)
             self.compiled = compiled_system(self.arrays, self.forces)
             self._force_count = len(self.system.forces)
             self._time_key = None
+
+    def applied_forces(self, q: np.ndarray, qd: np.ndarray, t: float) -> np.ndarray:
+        """``Q(q, qd, t)`` by the compiled force kernels."""
+        self._follow_force_elements()
         return applied_forces(self.compiled, self._inputs_at(t)[3], np.ascontiguousarray(q, dtype=float),
                               np.ascontiguousarray(qd, dtype=float))
 
     def projected(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (6), as :meth:`MatrixR.projected`."""
         return kk.project(self.compiled, state.r, state.c, self.applied_forces(state.q, state.qd, state.t))
+
+    def accelerations(self, state: KinematicState) -> np.ndarray:
+        """Eq. (6), as :meth:`MatrixR.accelerations`, in one compiled call
+        (:func:`~observer.natural.compiled.kinematic_kernels.accelerations_at`)."""
+        self._follow_force_elements()
+        _, _, _, inputs = self._inputs_at(state.t)
+        zdd, _, ok = kk.accelerations_at(self.compiled, np.ascontiguousarray(state.r, dtype=float),
+                                         np.ascontiguousarray(state.c, dtype=float),
+                                         np.ascontiguousarray(state.q, dtype=float),
+                                         np.ascontiguousarray(state.qd, dtype=float), inputs)
+        if not ok:
+            raise np.linalg.LinAlgError(
+                f"projected mass matrix R^T M R is singular or not positive definite at t = {state.t:.6f} s")
+        return zdd
 
     def velocity_sensitivity(self, state: KinematicState) -> np.ndarray:
         """As :meth:`MatrixR.velocity_sensitivity`, compiled
