@@ -13,6 +13,7 @@ errors go back to Python. Tests hold it equal to the reference step.
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import lru_cache
 
 import numpy as np
 
@@ -51,7 +52,7 @@ def compiled_trapezoidal_step(
     dw_prev = start.dw_previous if has_prev else start.dw
     m = correction.channels
     use_c2 = correction.c2 is not None
-    c2 = correction.c2 if use_c2 else np.zeros((m, ni))
+    kalman = _kalman_arguments(correction, ni) if m else _no_kalman_arguments(ni)
     first = predicted_state
     has_first = first is not None and isinstance(first.factor, BlockFactor)
     if has_first:
@@ -74,8 +75,7 @@ def compiled_trapezoidal_step(
         out = step_kernel(
             k.compiled, float(t), float(dt), drive, rate, acc, inputs,
             s.q, s.qd, s.c, s.r, _f(start.z), _f(start.zd), _f(start.w), _f(start.dw), _f(dw_prev), has_prev,
-            _m(correction.k1, ni, m), _m(correction.k2, ni, m), _m(correction.c1, m, ni), _m(c2, m, ni), use_c2,
-            _f(correction.d0), _m(tangent.rkr, ni, ni), _m(tangent.rcr, ni, ni),
+            *kalman[:4], use_c2, kalman[4], _m(tangent.rkr, ni, ni), _m(tangent.rcr, ni, ni),
             has_first, *f_args, last.lu, last.piv, last.lower, isinstance(k._last_factor, BlockFactor),
             float(acceleration_tol), int(max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter, float(first_theta))
         status, counts, z, zd, w, dw, q, qd, c, r, l_lu, l_piv, l_lower, has_last, extra, observed = out
@@ -116,8 +116,7 @@ def converged_step_result(k: CompiledMatrixR, t: float, out: tuple, tangent: Tan
     iterations and ``counts_total`` over the attempts of the step)."""
     _, _, z, zd, w, dw, q, qd, c, r, _, _, _, _, extra, observed = out
     nlu, npiv = k.arrays.block_data[-1], k.arrays.id.size
-    factor = BlockFactor(k.compiled, extra[:nlu].copy(), extra[nlu:nlu + npiv].astype(np.int64),
-                         extra[nlu + npiv:].copy())
+    factor = BlockFactor(k.compiled, extra[:nlu], extra[nlu:nlu + npiv].astype(np.int64), extra[nlu + npiv:])
     state = KinematicState(t, q, qd, c, r, 0, factor)
     return StepResult(t, state, z, zd, w, dw, total, int(counts_total[0]), int(counts_total[1]), tangent, refreshed,
                       None if observed < 0.0 else float(observed))
@@ -131,6 +130,20 @@ def _trial_state(k: CompiledMatrixR, start: StepStart, t: float, dt: float, corr
     if predicted_state is not None:
         return k.with_velocity(predicted_state, w)
     return k.kinematics(pred.q_guess, pred.z, w, t)
+
+
+def _kalman_arguments(correction: Correction, ni: int) -> tuple[np.ndarray, ...]:
+    """``k1, k2, c1, c2, d0`` as the step kernel takes them (``c2`` zero where absent)."""
+    m = correction.channels
+    c2 = correction.c2 if correction.c2 is not None else np.zeros((m, ni))
+    return (_m(correction.k1, ni, m), _m(correction.k2, ni, m), _m(correction.c1, m, ni), _m(c2, m, ni),
+            _f(correction.d0))
+
+
+@lru_cache(maxsize=None)
+def _no_kalman_arguments(ni: int) -> tuple[np.ndarray, ...]:
+    """:func:`_kalman_arguments` of :meth:`Correction.none` (empty arrays), built once per size."""
+    return _kalman_arguments(Correction.none(ni), ni)
 
 
 def _f(x) -> np.ndarray:

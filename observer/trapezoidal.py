@@ -44,7 +44,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -232,8 +232,8 @@ class Correction:
 
     @classmethod
     def none(cls, ni: int) -> Correction:
-        """No channel: the model's own step."""
-        return cls(np.zeros((ni, 0)), np.zeros((ni, 0)), np.zeros((0, ni)), None, np.zeros(0))
+        """No channel: the model's own step (one instance per size: its arrays are empty)."""
+        return _no_correction(ni)
 
     @property
     def channels(self) -> int:
@@ -274,6 +274,12 @@ class Correction:
         """``Delta(z, w) = d0 + C1 z + C2 w``."""
         out = self.d0 + self.c1 @ z
         return out if self.c2 is None else out + self.c2 @ w
+
+
+@lru_cache(maxsize=None)
+def _no_correction(ni: int) -> Correction:
+    """:meth:`Correction.none` for ``ni`` independent coordinates, built once."""
+    return Correction(np.zeros((ni, 0)), np.zeros((ni, 0)), np.zeros((0, ni)), None, np.zeros(0))
 
 
 class TangentBlocks(NamedTuple):
