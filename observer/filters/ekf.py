@@ -71,8 +71,8 @@ import numpy as np
 import scipy.linalg as la
 
 from observer.filters.filter_interface import (
-    Estimate, Innovation, InnovationGate, MeasurementError, Rejection, check_time, gate_rejections, innovation,
-    one_blas_thread,
+    Estimate, Innovation, InnovationGate, MeasurementError, Rejection, check_time, find_blas_libraries,
+    gate_rejections, innovation, one_blas_thread,
 )
 from observer.filters.coordinate_update_kernel import DONE, coordinate_update, model_step_update
 from observer.filters.gated_measurement_kernel import gated_discrete_measurement, gated_measurement
@@ -311,6 +311,7 @@ class EKFObserver:
             self._one_call_update and isinstance(self.kinematics, CompiledMatrixR) and self.measurement == "continuous"
             and not bias_index) else None
         self._coordinate_stacks: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, tuple[str, ...]]] = {}
+        find_blas_libraries()      # now, not in the first update (which took 3 ms more than the others)
         if isinstance(self.kinematics, CompiledMatrixR):     # compile (or load) the kernels now, not in an update
             is_positive_definite(np.ascontiguousarray(self.p))
             if any(sensor.level >= 1 for sensor in self.sensors.values()):

@@ -267,6 +267,12 @@ def _blas_libraries() -> tuple:
     return tuple(ThreadpoolController().select(user_api="blas").lib_controllers)
 
 
+def find_blas_libraries() -> None:
+    """Find the BLAS libraries of :func:`one_blas_thread` now: the search reads every loaded
+    library (about 3 ms), so an observer makes it when it is built, not in its first update."""
+    _blas_libraries()
+
+
 @contextlib.contextmanager
 def one_blas_thread() -> Iterator[None]:
     """Run the block with one BLAS thread.

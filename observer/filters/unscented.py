@@ -82,7 +82,9 @@ from filterpy.kalman import unscented_transform
 from scipy.linalg import block_diag as la_block_diag
 
 from observer.compiled_trapezoidal import step_function
-from observer.filters.filter_interface import Estimate, InnovationGate, MeasurementError, check_time, innovation, one_blas_thread
+from observer.filters.filter_interface import (
+    Estimate, InnovationGate, MeasurementError, check_time, find_blas_libraries, innovation, one_blas_thread,
+)
 from observer.filters.riccati import CovarianceError, check_covariance
 from observer.filters.state_layout import StateLayout
 from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
@@ -210,6 +212,7 @@ class UnscentedObserver:
 
     def __post_init__(self) -> None:
         ni = self.kinematics.n_independent
+        find_blas_libraries()      # now, not in the first update
         self.layout = StateLayout(ni)
         if not (np.isfinite(self.dt) and self.dt > 0.0):
             raise ValueError(f"time step dt = {self.dt!r} must be positive")
