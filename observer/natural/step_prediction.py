@@ -6,7 +6,8 @@ A pure function on arrays, with no numba in it, so that the reference step
 :mod:`observer.filters.coordinate_update_kernel`, which compile this source) start alike.
 
 Newton-Raphson converges to the trapezoidal rule's z_{n+1}, not to the exact z(t_{n+1}).
-Eqs. (14)-(17) with ``zd_{n+1} = w_{n+1}`` give it as::
+The rule (Eqs. 14-17) on ``dz/dt = w`` and ``dw/dt``, with ``zd = w`` (the model; an
+observer's ``zd`` carries its correction), gives it as::
 
     z_{n+1} = z_n + dt zd_n + dt^2/4 (dw_n + dw_{n+1})
 
@@ -17,9 +18,11 @@ steps, ``dw_{n+1} ~ 2 dw_n - dw_{n-1}``::
 
 Its error is ``dt^2/4`` times that of the extrapolation, ``dt^4/4 d^4z/dt^4``. A Taylor step
 of the exact solution to third order (``dt^2/6`` in place of ``dt^2/4``) is as close to
-z(t_{n+1}) but misses the trapezoidal z_{n+1} by the rule's local error, ``dt^3/12 d^3z/dt^3``:
-on the car's model its first Newton correction was 3.5 tolerances (median) against 0.07
-here, and 1.30 Newton iterations per step against 1.00. Without ``dw_{n-1}`` (the first
+z(t_{n+1}) but misses the trapezoidal z_{n+1} by the rule's local error, ``dt^3/12 d^3z/dt^3``.
+On the car's model, over 0.3-2 s of the maneuver, the first Newton correction was 3.5
+tolerances (median) with the Taylor step against 0.07 here; over the first 3 s, 1.30 Newton
+iterations per step against 1.00; over the whole maneuver 1.45 against 1.11
+(``python -m studies.benchmark``). Without ``dw_{n-1}`` (the first
 step, or after a discrete update moved the state) the step is ``dw_{n+1} ~ dw_n``.
 """
 
