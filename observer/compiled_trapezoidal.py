@@ -125,7 +125,7 @@ def converged_step_result(k: CompiledMatrixR, t: float, out: tuple, tangent: Tan
 def _trial_state(k: CompiledMatrixR, start: StepStart, t: float, dt: float, correction: Correction,
                  prediction: Prediction | None, predicted_state: KinematicState | None) -> KinematicState:
     """The kinematics at the prediction with ``w(z-)`` (StepEquations.trial at ``pred.z``)."""
-    pred = start.predict(dt) if prediction is None else prediction
+    pred = start.predict(dt, k.iz) if prediction is None else prediction
     w, _ = correction.velocities(pred.z, pred.zhat, dt)
     if predicted_state is not None:
         return k.with_velocity(predicted_state, w)

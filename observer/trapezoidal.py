@@ -52,7 +52,7 @@ import numpy as np
 from observer.natural.dense_solvers import LUFactor
 from observer.natural.matrix_r import KinematicState, MatrixR
 from observer.natural.newton_rule import CONTINUE, CONVERGED, newton_verdict
-from observer.natural.step_prediction import predicted_positions
+from observer.natural.step_prediction import predicted_configuration, predicted_positions
 
 
 class NewtonError(RuntimeError):
@@ -205,13 +205,14 @@ class StepStart:
     dw: np.ndarray
     dw_previous: np.ndarray | None = None
 
-    def predict(self, dt: float) -> Prediction:
-        """The predictions of z and q (Newton's starts) and the history terms of Eq. (15)."""
+    def predict(self, dt: float, iz: np.ndarray) -> Prediction:
+        """The predictions of z and q (Newton's starts; ``iz``: the independent coordinates
+        in q) and the history terms of Eq. (15)."""
         s = self.state
         qdd = s.r @ self.dw + s.c
         z = predict_positions(self.z, self.zd, self.dw, self.dw_previous, dt)
         zhat = 2.0 / dt * self.z + self.zd
-        return Prediction(z=z, w=2.0 / dt * z - zhat, q_guess=s.q + dt * s.qd + 0.5 * dt**2 * qdd,
+        return Prediction(z=z, w=2.0 / dt * z - zhat, q_guess=predicted_configuration(s.q, s.qd, qdd, s.r, iz, z, dt),
                           zhat=zhat, what=2.0 / dt * self.w + self.dw)
 
 
@@ -321,7 +322,7 @@ class StepEquations:
     def __init__(self, kinematics: MatrixR, start: StepStart, t: float, dt: float, correction: Correction,
                  prediction: Prediction | None = None, predicted_state: KinematicState | None = None) -> None:
         self.kinematics, self.t, self.dt, self.correction = kinematics, t, dt, correction
-        self.prediction = start.predict(dt) if prediction is None else prediction
+        self.prediction = start.predict(dt, kinematics.iz) if prediction is None else prediction
         self._first = predicted_state
         ni = start.z.size
         self._eye = np.eye(ni)
@@ -407,7 +408,7 @@ def trapezoidal_step(
     acceleration_tol, max_iter
         Newton tolerance on the accelerations (:func:`position_tolerance`) and cap per try.
     prediction, predicted_state
-        ``start.predict(dt)`` and the kinematics at its ``(z, w)``, where the caller has
+        ``start.predict(dt, iz)`` and the kinematics at its ``(z, w)``, where the caller has
         them already (an observer evaluates its sensors there); the first trial point
         then reuses its configuration.
     step_label
@@ -475,7 +476,7 @@ def two_size_step(
     is one of ``2/dt`` times it in dw, Eq. 15).
     """
     ni = start.z.size
-    pred = start.predict(dt)
+    pred = start.predict(dt, kinematics.iz)
     count = {"residuals": 0, "factorizations": 0}
 
     def accel(z: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, KinematicState]:

@@ -185,3 +185,49 @@ def test_the_cars_model_steps_in_one_newton_iteration():
 
     run = simulate_model(load_parameters(variant="model"), load_maneuver(), 1e-3, t_end=2.0)
     assert run.newton_iterations / run.steps < 1.05
+
+
+def test_configuration_prediction_is_on_the_constraints_to_first_order():
+    """predicted_configuration moves the Taylor step of q onto z- along R: where z- is the
+    Taylor step of z off by ``dz`` (an observer's ``zd`` carries ``-K1 Delta``), the
+    constraints' residual there falls as dz^2, while the Taylor step's own falls as dz."""
+    from observer.natural.step_prediction import predicted_configuration
+
+    kin = four_bar(spring=False).kinematics
+    s = kin.kinematics(kin.system.coordinates.initial_vector(), np.array([0.7]), np.array([3.0]), 0.0)
+    dt = 1e-6   # the Taylor step's own miss (order dt^3) far below dz^2
+    qdd = s.r @ np.array([-20.0]) + s.c
+    taylor = s.q + dt * s.qd + 0.5 * dt**2 * qdd
+    moved, plain = [], []
+    for dz in (1e-2, 5e-3, 2.5e-3):
+        z_pred = taylor[kin.iz] + dz
+        guess = predicted_configuration(s.q, s.qd, qdd, s.r, kin.iz, z_pred, dt)
+        assert guess[kin.iz] == pytest.approx(z_pred, abs=1e-15)
+        moved.append(np.abs(kin.system.phi(guess, 0.0)).max())
+        shifted = taylor.copy()
+        shifted[kin.iz] = z_pred
+        plain.append(np.abs(kin.system.phi(shifted, 0.0)).max())
+    assert np.all(np.abs(np.log2(np.array(moved[:-1]) / np.array(moved[1:])) - 2.0) < 0.1), moved
+    assert np.all(np.abs(np.log2(np.array(plain[:-1]) / np.array(plain[1:])) - 1.0) < 0.1), plain
+    assert moved[0] < 0.05 * plain[0]
+
+
+def test_the_paper_observer_solves_its_predicted_positions_in_about_one_iteration():
+    """The paper observer's position problems (at each prediction and Newton's trial points)
+    start from predicted_configuration: about one iteration each over the maneuver's first
+    second (the Taylor step of q took 4 at 3 s, 8.8e-6 off in Phi)."""
+    from observer.car.simulate import car_observer, simulate_model
+    from vehicle.maneuver import load_maneuver
+    from vehicle.parameters import load_parameters
+
+    truth = simulate_model(load_parameters(), load_maneuver(), 1e-3, t_end=1.0)
+    _, obs = car_observer(load_parameters(variant="model"), load_maneuver(), 1e-3, 0.0)
+    k = obs.kinematics
+    for n in range(1, truth.steps + 1):
+        if n == 500:
+            before = dict(k.counters)
+        obs.update(float(truth.time[n]), truth.channels[n])
+    solves = k.counters["position_solves"] - before["position_solves"]
+    iterations = k.counters["position_iterations"] - before["position_iterations"]
+    assert solves > 500
+    assert iterations / solves < 1.5

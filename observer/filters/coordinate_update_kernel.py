@@ -10,8 +10,9 @@ coordinates, ``h = q[index]`` and ``C1 = R[index]`` (``C2 = 0``;
 same calls in the same order inside one kernel::
 
     prediction       z- = z + dt zd + dt^2/2 dw + dt^2/4 (dw - dw_prev),   w- = 2/dt z- - zhat,
-                     q_guess = q + dt qd + dt^2/2 (R dw + c)                (StepStart.predict)
-    kinematics       at (z-, w-) from q_guess and the last factorization     (Eqs. 4-5)
+                     q_T = q + dt qd + dt^2/2 (R dw + c),  q- = q_T + R (z- - q_T[iz])
+                                                                             (StepStart.predict)
+    kinematics       at (z-, w-) from q- and the last factorization          (Eqs. 4-5)
     P-               F P F^T + Q_d                                           (the Lyapunov flow)
     measurement      innovation, gate, Riccati step, gain, correction limit, d0 at x-
     step             Eq. (19) by Newton-Raphson with K1, K2 of the used channels
@@ -32,7 +33,9 @@ import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source,
 from observer.filters.gated_measurement_kernel import gated_measurement
 from observer.natural.compiled import kinematic_kernels as kk
 from observer.natural.compiled.dense_kernels import matvec
-from observer.natural.compiled.step_kernel import CONVERGED, _predicted_positions, step_kernel
+from observer.natural.compiled.step_kernel import (
+    CONVERGED, _predicted_configuration, _predicted_positions, step_kernel,
+)
 
 #: coordinate_update's status codes
 DONE, GENERAL_PATH = 0, 1
@@ -63,7 +66,7 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     zp = _predicted_positions(z_s, zd_s, dw_s, dw_prev, has_prev, dt)
     zhat = 2.0 / dt * z_s + zd_s
     wp = 2.0 / dt * zp - zhat
-    q_guess = q_s + dt * qd_s + 0.5 * dt**2 * qdd
+    q_guess = _predicted_configuration(q_s, qd_s, qdd, r_s, cs.iz, zp, dt)
     status, pit, nfac, q_p, qd_p, c_p, r_p, lu_p, piv_p, lower_p, _ = kk.kinematics(
         cs, q_guess, zp, wp, drive, drive_rate, drive_acc, l_lu, l_piv, l_lower, has_last, pos_tol, pos_max_iter)
     prior_counts = np.array([pit, nfac], dtype=np.int64)

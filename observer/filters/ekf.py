@@ -561,7 +561,7 @@ class EKFObserver:
     def _prior(self, t: float, kinematics_at_prediction: bool = True) -> _Prior:
         """The model's prediction of ``t`` from the current estimate, its kinematics and P-."""
         start = StepStart(self.t, self.state, self.z, self.zd, self.w, self.dw, self._dw_previous)
-        pred = start.predict(self.dt)
+        pred = start.predict(self.dt, self.kinematics.iz)
         state = None          # None: no sensor can be read there; the step itself says more
         if kinematics_at_prediction:
             try:

@@ -1,4 +1,5 @@
-"""Newton's starting point for a trapezoidal step: the trapezoidal z_{n+1} with dw extrapolated.
+"""Newton's starting points for a trapezoidal step: the trapezoidal z_{n+1} with dw
+extrapolated, and the configuration there.
 
 A pure function on arrays, with no numba in it, so that the reference step
 (:func:`observer.trapezoidal.predict_positions`) and the compiled kernels
@@ -24,6 +25,16 @@ tolerances (median) with the Taylor step against 0.07 here; over the first 3 s, 
 iterations per step against 1.00; over the whole maneuver 1.45 against 1.11
 (``python -m studies.benchmark``). Without ``dw_{n-1}`` (the first
 step, or after a discrete update moved the state) the step is ``dw_{n+1} ~ dw_n``.
+
+The position problem at z- starts from the Taylor step of q, moved onto z- along R::
+
+    q_T = q_n + dt qd_n + dt^2/2 qdd_n,        q- = q_T + R_n (z- - q_T[iz])
+
+``q_T[iz]`` is the Taylor step of z with ``w``, where z- steps with ``zd`` (an observer's
+carries ``-K1 Delta``) and its own dw term: the dependent coordinates of q_T alone sit
+``R (z- - q_T[iz])`` off the solution, to first order. On the paper's observer at 3 s of
+the maneuver that was 8.8e-6 in the residual of Phi (4 position iterations to 1e-11) against
+about 1e-15 with the move (none).
 """
 
 from __future__ import annotations
@@ -35,3 +46,9 @@ def predicted_positions(z, zd, dw, dw_previous, has_previous: bool, dt: float):
     if has_previous:
         pred = pred + 0.25 * dt**2 * (dw - dw_previous)
     return pred
+
+
+def predicted_configuration(q, qd, qdd, r, iz, z_predicted, dt: float):
+    """``q-`` of the module docstring: where the position problem at ``z_predicted`` starts."""
+    taylor = q + dt * qd + 0.5 * dt**2 * qdd
+    return taylor + r @ (z_predicted - taylor[iz])

@@ -18,6 +18,12 @@ The same equations as :mod:`observer.natural.constraints`, on the arrays of
 
 ``drive`` holds ``f_k(t)`` (or its first or second derivative) of each driver row, in the
 order of ``sa.driver_rows``.
+
+``phi``, ``phi_q`` and ``acceleration_term`` evaluate every expression once
+(:func:`expressions_at`) and read the dot products' factors from that table; the gradient's
+small helper is inlined into ``phi_q`` (``inline='always'``). A compiled call that takes
+arrays passes each of them with a reference count: one call per expression cost about 7 us
+of ``phi``'s 9.5 (2.5 us now) and 8 of ``phi_q``'s 13 on the car.
 """
 
 from __future__ import annotations
@@ -60,6 +66,31 @@ def angle_vectors(ex, e3, q, x, u, a, b, ud, ad, bd):
 
 
 @njit(cache=True)
+def expressions_at(ex, x, with_constant):
+    """Every expression's ``sum_t coef[t] x[start[t]:start[t]+3]`` (``+ const`` if
+    ``with_constant``: its value at q; without, its rate along x), one row each (n_expr, 3)."""
+    count = ex.ptr.size - 1
+    out = np.empty((count, 3))
+    for e in range(count):
+        v0 = v1 = v2 = 0.0
+        if with_constant:
+            v0, v1, v2 = ex.const[e, 0], ex.const[e, 1], ex.const[e, 2]
+        for t in range(ex.ptr[e], ex.ptr[e + 1]):
+            s, c = ex.start[t], ex.coef[t]
+            v0 += c * x[s]
+            v1 += c * x[s + 1]
+            v2 += c * x[s + 2]
+        out[e, 0], out[e, 1], out[e, 2] = v0, v1, v2
+    return out
+
+
+@njit(cache=True, inline='always')
+def row_dot(v, i, j):
+    """``v[i] . v[j]`` of two rows of an :func:`expressions_at` table."""
+    return v[i, 0] * v[j, 0] + v[i, 1] * v[j, 1] + v[i, 2] * v[j, 2]
+
+
+@njit(cache=True)
 def dot3(x, y):
     """``x . y`` of two 3-vectors."""
     return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
@@ -74,24 +105,20 @@ def phi(sa, q, drive, out):
     driver_rows, angle_expr, angle_theta = sa.driver_rows, sa.angle_expr, sa.angle_theta
     mq = sa.m_quadratic
     out[:mq] = sa.quad_offset
-    u, a, b = np.empty(3), np.empty(3), np.empty(3)
+    v = expressions_at(ex, q, True)
     for t in range(dot_row.size):
-        expression_value(ex, dot_a[t], q, a)
-        expression_value(ex, dot_b[t], q, b)
-        out[dot_row[t]] += dot_factor[t] * dot3(a, b)
+        out[dot_row[t]] += dot_factor[t] * row_dot(v, dot_a[t], dot_b[t])
     for t in range(scalar_row.size):
         out[scalar_row[t]] += 0.5 * scalar_v[t] * q[scalar_i[t]] * q[scalar_j[t]]
     for k in range(driver_rows.size):
         out[driver_rows[k]] -= drive[k]
     for k in range(angle_theta.size):
-        expression_value(ex, angle_expr[k, 0], q, u)
-        expression_value(ex, angle_expr[k, 1], q, a)
-        expression_value(ex, angle_expr[k, 2], q, b)
+        iu, ia, ib = angle_expr[k, 0], angle_expr[k, 1], angle_expr[k, 2]
         th = q[angle_theta[k]]
-        out[mq + k] = dot3(u, a) * math.sin(th) + dot3(u, b) * math.cos(th)
+        out[mq + k] = row_dot(v, iu, ia) * math.sin(th) + row_dot(v, iu, ib) * math.cos(th)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _add_gradient(ex, e, row, weight, vector, jac):
     """``jac[row, s:s+3] += weight c vector`` for every term ``(c, s)`` of expression e."""
     for t in range(ex.ptr[e], ex.ptr[e + 1]):
@@ -110,19 +137,15 @@ def phi_q(sa, q, jac):
     angle_expr, angle_theta = sa.angle_expr, sa.angle_theta
     mq = sa.m_quadratic
     jac[:, :] = 0.0
-    u, a, b = np.empty(3), np.empty(3), np.empty(3)
+    v = expressions_at(ex, q, True)
     for t in range(dot_row.size):
-        expression_value(ex, dot_a[t], q, a)
-        expression_value(ex, dot_b[t], q, b)
-        _add_gradient(ex, dot_a[t], dot_row[t], dot_factor[t], b, jac)
-        _add_gradient(ex, dot_b[t], dot_row[t], dot_factor[t], a, jac)
+        _add_gradient(ex, dot_a[t], dot_row[t], dot_factor[t], v[dot_b[t]], jac)
+        _add_gradient(ex, dot_b[t], dot_row[t], dot_factor[t], v[dot_a[t]], jac)
     for t in range(scalar_row.size):
         jac[scalar_row[t], scalar_i[t]] += scalar_v[t] * q[scalar_j[t]]
     wu, wa, wb = np.empty(3), np.empty(3), np.empty(3)
     for k in range(angle_theta.size):
-        expression_value(ex, angle_expr[k, 0], q, u)
-        expression_value(ex, angle_expr[k, 1], q, a)
-        expression_value(ex, angle_expr[k, 2], q, b)
+        u, a, b = v[angle_expr[k, 0]], v[angle_expr[k, 1]], v[angle_expr[k, 2]]
         th = q[angle_theta[k]]
         s, c = math.sin(th), math.cos(th)
         for x in range(3):
@@ -147,10 +170,9 @@ def acceleration_term(sa, q, qd, drive_acc, out):
     out[:] = 0.0
     u, a, b = np.empty(3), np.empty(3), np.empty(3)
     ud, ad, bd = np.empty(3), np.empty(3), np.empty(3)
+    rates = expressions_at(ex, qd, False)
     for t in range(dot_row.size):
-        expression_rate(ex, dot_a[t], qd, ad)
-        expression_rate(ex, dot_b[t], qd, bd)
-        out[dot_row[t]] += 2.0 * dot_factor[t] * dot3(ad, bd)
+        out[dot_row[t]] += 2.0 * dot_factor[t] * row_dot(rates, dot_a[t], dot_b[t])
     for t in range(scalar_row.size):
         out[scalar_row[t]] += scalar_v[t] * qd[scalar_i[t]] * qd[scalar_j[t]]
     for k in range(driver_rows.size):

@@ -22,8 +22,9 @@ from observer.natural.compiled.force_kernels import applied_forces
 
 # the reference's stopping rule, compiled from its own source (cached as part of step_kernel)
 _newton_verdict = njit(newton_rule.newton_verdict)
-# the reference's prediction of z_{n+1}, compiled from its own source
+# the reference's predictions of z_{n+1} and of q there, compiled from their own source
 _predicted_positions = njit(step_prediction.predicted_positions)
+_predicted_configuration = njit(step_prediction.predicted_configuration)
 
 #: a position correction below ROUNDOFF |z| is rounding noise (observer.trapezoidal.ROUNDOFF)
 ROUNDOFF = 16.0 * np.finfo(float).eps
@@ -67,7 +68,7 @@ def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     qdd = matvec(r_s, dw_s) + c_s
     zp = _predicted_positions(z_s, zd_s, dw_s, dw_prev, has_prev, dt)
     zhat = 2.0 / dt * z_s + zd_s
-    q_guess = q_s + dt * qd_s + 0.5 * dt**2 * qdd
+    q_guess = _predicted_configuration(q_s, qd_s, qdd, r_s, cs.iz, zp, dt)
     what = 2.0 / dt * w_s + dw_s
     # ---- Kalman terms (Correction, StepEquations)
     k1c1 = matmul(k1, c1)
