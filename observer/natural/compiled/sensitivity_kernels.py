@@ -36,6 +36,10 @@ arrays of :class:`~observer.natural.compiled.layout.SystemArrays` (``sa``):
 
   (the reference takes this derivative by a complex step; here it is written out).
 
+The products read the expressions' rates from one table (:func:`~observer.natural.compiled.constraint_kernels.expressions_at`)
+and inline their row helpers: a compiled call per expression passes its arrays with a
+reference count, which costs about as much as the arithmetic of a row.
+
 The solves use the block factorization ``(lu, piv, lower)`` of ``Phi_d`` at q that the
 compiled kinematic state holds (:class:`~observer.natural.compiled.kinematics.BlockFactor`).
 """
@@ -49,11 +53,11 @@ from numba import njit
 
 import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
 from observer.natural.compiled.constraint_kernels import (
-    dot3, angle_vectors, expression_rate, expression_value, solve_blocks,
+    dot3, angle_vectors, expressions_at, solve_blocks,
 )
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _add_expression_row(ex, e, row, g, scale, y, out):
     """``out[row, :] += scale g . (E Y)``: the rate of expression e along each column of Y, weighted by g."""
     ncol = y.shape[1]
@@ -64,7 +68,7 @@ def _add_expression_row(ex, e, row, g, scale, y, out):
             out[row, j] += g0 * y[s, j] + g1 * y[s + 1, j] + g2 * y[s + 2, j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _add_coordinate_row(row, i, g, y, out):
     """``out[row, :] += g Y[i, :]``."""
     for j in range(y.shape[1]):
@@ -101,12 +105,11 @@ def hessian_product_into(sa, q, x, y, scale, out):
     u, a, b = np.empty(3), np.empty(3), np.empty(3)
     ud, ad, bd = np.empty(3), np.empty(3), np.empty(3)
     gu, ga, gb = np.empty(3), np.empty(3), np.empty(3)
+    rates = expressions_at(ex, x, False)      # every expression's rate along x, once
     for t in range(dot_row.size):
-        expression_rate(ex, dot_a[t], x, ad)
-        expression_rate(ex, dot_b[t], x, bd)
         f = scale * dot_factor[t]
-        _add_expression_row(ex, dot_a[t], dot_row[t], bd, f, y, out)
-        _add_expression_row(ex, dot_b[t], dot_row[t], ad, f, y, out)
+        _add_expression_row(ex, dot_a[t], dot_row[t], rates[dot_b[t]], f, y, out)
+        _add_expression_row(ex, dot_b[t], dot_row[t], rates[dot_a[t]], f, y, out)
     for t in range(scalar_row.size):
         _add_coordinate_row(scalar_row[t], scalar_j[t], scale * scalar_v[t] * x[scalar_i[t]], y, out)
     for k in range(angle_theta.size):
