@@ -214,8 +214,9 @@ def test_configuration_prediction_is_on_the_constraints_to_first_order():
 
 def test_the_paper_observer_solves_its_predicted_positions_in_about_one_iteration():
     """The paper observer's position problems (at each prediction and Newton's trial points)
-    start from predicted_configuration: about one iteration each over the maneuver's first
-    second (the Taylor step of q took 4 at 3 s, 8.8e-6 off in Phi)."""
+    start from predicted_configuration: about one iteration each from 0.5 to 1 s of the
+    maneuver (1.0 in a one-off run; 2.8 with the Taylor step of q, which took 4 at 3 s,
+    8.8e-6 off in Phi)."""
     from observer.car.simulate import car_observer, simulate_model
     from vehicle.maneuver import load_maneuver
     from vehicle.parameters import load_parameters
