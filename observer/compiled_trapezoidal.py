@@ -48,8 +48,7 @@ def compiled_trapezoidal_step(
     ni = start.z.size
     drive, rate, acc, inputs = k._inputs_at(t)
     s = start.state
-    has_prev = start.dw_previous is not None
-    dw_prev = start.dw_previous if has_prev else start.dw
+    dw_step = np.zeros(ni) if start.dw_step is None else start.dw_step
     m = correction.channels
     use_c2 = correction.c2 is not None
     kalman = _kalman_arguments(correction, ni) if m else _no_kalman_arguments(ni)
@@ -74,7 +73,7 @@ def compiled_trapezoidal_step(
         last = k._last_factor if isinstance(k._last_factor, BlockFactor) else k._no_factor
         out = step_kernel(
             k.compiled, float(t), float(dt), drive, rate, acc, inputs,
-            s.q, s.qd, s.c, s.r, _f(start.z), _f(start.zd), _f(start.w), _f(start.dw), _f(dw_prev), has_prev,
+            s.q, s.qd, s.c, s.r, _f(start.z), _f(start.zd), _f(start.w), _f(start.dw), _f(dw_step),
             *kalman[:4], use_c2, kalman[4], _m(tangent.rkr, ni, ni), _m(tangent.rcr, ni, ni),
             has_first, *f_args, last.lu, last.piv, last.lower, isinstance(k._last_factor, BlockFactor),
             float(acceleration_tol), int(max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter, float(first_theta))

@@ -35,7 +35,7 @@ from observer.compiled_trapezoidal import step_function
 from observer.natural.matrix_r import KinematicState, MatrixR
 from observer.trapezoidal import (  # noqa: F401  (re-exported: the integrator's vocabulary)
     DEFAULT_ACCELERATION_TOL, ROUNDOFF, Correction, NewtonError, StepResult, StepStart, TangentBlocks,
-    first_contraction, newton, position_tolerance, predict_positions, trapezoidal_step,
+    extrapolated_dw_step, first_contraction, newton, position_tolerance, predict_positions, trapezoidal_step,
 )
 
 
@@ -133,7 +133,8 @@ class TrapezoidalIntegrator:
         self.t, self.z, self.zd, self.zdd, self.state = result.t, result.z, result.zd, result.dw, result.state
 
     def _step_impl(self, t_new: float) -> StepResult:
-        start = StepStart(self.t, self.state, self.z, self.zd, self.zd, self.zdd, self._zdd_previous)
+        start = StepStart(self.t, self.state, self.z, self.zd, self.zd, self.zdd,
+                          extrapolated_dw_step(self.zdd, self._zdd_previous))
         step = step_function(self.kinematics)     # the compiled step on the compiled path
         return step(self.kinematics, start, t_new, self.dt, Correction.none(self.z.size), self._stiffness,
                     self._stiffness_damping, self.acceleration_tol, self.max_iter,

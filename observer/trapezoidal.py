@@ -97,8 +97,14 @@ def predict_positions(z: np.ndarray, zd: np.ndarray, zdd: np.ndarray, zdd_previo
     fourth derivative, is what the first Newton correction removes; the smaller it is, the
     fewer iterations reach the tolerance.
     """
-    has_previous = zdd_previous is not None
-    return predicted_positions(z, zd, zdd, zdd_previous if has_previous else zdd, has_previous, dt)
+    dw_step = extrapolated_dw_step(zdd, zdd_previous)
+    return predicted_positions(z, zd, zdd, 0.0 if dw_step is None else dw_step, dt)
+
+
+def extrapolated_dw_step(dw: np.ndarray, dw_previous: np.ndarray | None) -> np.ndarray | None:
+    """``dw_step = dw - dw_previous``, the change of dw the linear extrapolation predicts over the
+    next step (:mod:`observer.natural.step_prediction`); None (no change) without ``dw_previous``."""
+    return None if dw_previous is None else dw - dw_previous
 
 
 class NewtonResult(NamedTuple):
@@ -192,7 +198,8 @@ class Prediction(NamedTuple):
 
 @dataclass(frozen=True)
 class StepStart:
-    """Where a step starts: ``t_n``, its kinematics, ``z, dz/dt, w, dw/dt`` and the last dw.
+    """Where a step starts: ``t_n``, its kinematics, ``z, dz/dt, w, dw/dt``, and the change of
+    dw predicted over the step, ``dw_{n+1} - dw_n`` (None: none; :mod:`observer.natural.step_prediction`).
 
     For the model ``zd = w``; for an observer ``zd = w - K1 Delta`` (Eq. 13).
     """
@@ -203,14 +210,14 @@ class StepStart:
     zd: np.ndarray
     w: np.ndarray
     dw: np.ndarray
-    dw_previous: np.ndarray | None = None
+    dw_step: np.ndarray | None = None
 
     def predict(self, dt: float, iz: np.ndarray) -> Prediction:
         """The predictions of z and q (Newton's starts; ``iz``: the independent coordinates
         in q) and the history terms of Eq. (15)."""
         s = self.state
         qdd = s.r @ self.dw + s.c
-        z = predict_positions(self.z, self.zd, self.dw, self.dw_previous, dt)
+        z = predicted_positions(self.z, self.zd, self.dw, 0.0 if self.dw_step is None else self.dw_step, dt)
         zhat = 2.0 / dt * self.z + self.zd
         return Prediction(z=z, w=2.0 / dt * z - zhat, q_guess=predicted_configuration(s.q, s.qd, qdd, s.r, iz, z, dt),
                           zhat=zhat, what=2.0 / dt * self.w + self.dw)

@@ -9,7 +9,7 @@ coordinates, ``h = q[index]`` and ``C1 = R[index]`` (``C2 = 0``;
 :class:`~observer.sensors.kinds.CoordinateSensor`), :func:`coordinate_update` makes the
 same calls in the same order inside one kernel::
 
-    prediction       z- = z + dt zd + dt^2/2 dw + dt^2/4 (dw - dw_prev),   w- = 2/dt z- - zhat,
+    prediction       z- = z + dt zd + dt^2/2 dw + dt^2/4 dw_step,   w- = 2/dt z- - zhat,
                      q_T = q + dt qd + dt^2/2 (R dw + c),  q- = q_T + R (z- - q_T[iz])
                                                                              (StepStart.predict)
     kinematics       at (z-, w-) from q- and the last factorization          (Eqs. 4-5)
@@ -43,7 +43,7 @@ DONE, GENERAL_PATH = 0, 1
 
 @njit(cache=True)
 def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
-                      q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_prev, has_prev,
+                      q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_step,
                       l_lu, l_piv, l_lower, has_last,
                       index, y, r_d, p, f, q_d, rkr, rcr, bound,
                       max_gain_step, max_rate, max_acceleration, max_coupling,
@@ -63,7 +63,7 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     yes, no = _flags(ni)
     # ---- prediction (StepStart.predict, the arithmetic of the step kernel's own)
     qdd = matvec(r_s, dw_s) + c_s
-    zp = _predicted_positions(z_s, zd_s, dw_s, dw_prev, has_prev, dt)
+    zp = _predicted_positions(z_s, zd_s, dw_s, dw_step, dt)
     zhat = 2.0 / dt * z_s + zd_s
     wp = 2.0 / dt * zp - zhat
     q_guess = _predicted_configuration(q_s, qd_s, qdd, r_s, cs.iz, zp, dt)
@@ -91,7 +91,7 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     for a in range(used.size):
         c1u[a] = c1[used[a]]
     out = step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
-                      q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_prev, has_prev,
+                      q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_step,
                       k1, k2, c1u, np.zeros((used.size, ni)), no, d0, rkr, rcr,
                       yes, q_p, qd_p, r_p, lu_p, piv_p, lower_p,
                       lu_p, piv_p, lower_p, yes,
@@ -118,7 +118,7 @@ def step_kernel_empty(ni):
 
 @njit(cache=True)
 def model_step_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
-                      q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_prev, has_prev,
+                      q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_step,
                       l_lu, l_piv, l_lower, has_last, p, f, q_d, rkr, rcr,
                       acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta):
     """The model's own step and ``P- = F P F^T + Q_d`` in one call (a discrete update's
@@ -133,7 +133,7 @@ def model_step_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     p_minus = np.ascontiguousarray(0.5 * (p_minus + p_minus.T))
     none = np.zeros((ni, 0))
     out = step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
-                      q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_prev, has_prev,
+                      q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_step,
                       none, none, np.zeros((0, ni)), np.zeros((0, ni)), no, np.zeros(0), rkr, rcr,
                       no, q_s, qd_s, r_s, np.zeros_like(l_lu), np.zeros_like(l_piv), np.zeros_like(l_lower),
                       l_lu, l_piv, l_lower, has_last,

@@ -36,7 +36,8 @@ into it.
 Robustness (see :mod:`observer.filters.filter_interface` for what every update guarantees)
 ------------------------------------------------------------------------------------------
 * Innovation: against the model's prediction ``x- = (z-, w-)`` of this instant (the
-  prediction of :func:`~observer.trapezoidal.predict_positions`, ``w-`` its trapezoidal
+  prediction of :mod:`~observer.natural.step_prediction`: dw extrapolated for continuous
+  measurements, from the linearized model for discrete ones; ``w-`` its trapezoidal
   velocity) with the covariance ``S = C P- C^T + R_d``, ``P- = F P F^T + Q_d`` the
   Lyapunov flow over the step. Channels beyond the gate are left out of this step.
 * Correction limit. The trapezoidal rule on ``dz/dt = w - K1 Delta`` multiplies an error
@@ -85,17 +86,19 @@ from observer.filters.state_layout import StateLayout
 from observer.filters.van_loan_kernel import lyapunov_transition
 from observer.natural.compiled.dense_kernels import is_positive_definite
 from observer.natural.compiled.kinematics import BlockFactor, CompiledMatrixR
-from observer.natural.compiled.step_kernel import CONTRACTION_LIMIT
+from observer.natural.compiled.step_kernel import CONTRACTION_LIMIT, linearized_dw_step_from
 from observer.integrator import TrapezoidalIntegrator
 from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
+from observer.natural.step_prediction import (
+    LinearizedModel, linearized_dw_step, linearized_model, unexplained_dw_change,
+)
 from observer.sensors.kinds import CoordinateSensor, coordinate_sensor
 from observer.sensors.measurement import (
     MeasurementPoint, Sensor, StackedMeasurement, check_sample, sensor_table, stack_measurement,
 )
 from observer.trapezoidal import (
     DEFAULT_ACCELERATION_TOL, OBSERVER_CONTRACTION_FLOOR, Correction, NewtonError, Prediction, StepResult, StepStart,
-    first_contraction,
-    two_size_step,
+    extrapolated_dw_step, first_contraction, two_size_step,
 )
 
 __all__ = ["EKFObserver", "Estimate", "Linearization", "MeasurementError", "TwoSizeObserver"]
@@ -112,6 +115,7 @@ class Linearization(NamedTuple):
     rcr: np.ndarray          # -dQbar/dw
     a: np.ndarray            # Eq. (9), 2 n_i square
     transition: LyapunovTransition   # exp(A dt) and Q_d over one step
+    linearized: LinearizedModel   # what the linearized prediction reads (step_prediction)
 
 
 class _Prior(NamedTuple):
@@ -227,6 +231,15 @@ class EKFObserver:
         ``h = h(z, w) + b`` on those channels, ``db/dt = noise`` and P0, Theta extended
         by the two diagonals; ``measurement="discrete"`` only (the continuous step of
         Eq. 19 has no parameter rows).
+    prediction
+        How Newton's start predicts the change of dw over a step
+        (:mod:`observer.natural.step_prediction`): ``"extrapolated"`` from the last two
+        steps, or ``"linearized"``, the model linearized with the held A. None (default):
+        linearized for discrete measurements, whose updates move the state off the model's
+        slow manifold (on the esc set, the maneuver's first 4 s: 1.35 Newton iterations
+        per step against 2.18 extrapolated), extrapolated for continuous ones, whose steps
+        carry Kalman terms that A does not describe (paper observer: 1.23 against 2.03
+        linearized).
     set_inputs
         ``set_inputs(t, u)``: gives the model its inputs at t (called by every update
         with its ``u``, also None); None for a model without inputs. The inputs at
@@ -255,6 +268,7 @@ class EKFObserver:
     measurement: str = "continuous"
     names: Sequence[str] | None = None
     sensors: Sequence[Sensor] | Mapping[str, Sensor] | None = None
+    prediction: str | None = None
     set_inputs: Callable[[float, Any], None] | None = None
     biases: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None
     #: whether an update of coordinate sensors on the compiled path may be made in one call
@@ -273,6 +287,10 @@ class EKFObserver:
             raise ValueError(f"jacobian = {self.jacobian!r}: use 'finite-difference' or 'eq10'")
         if self.measurement not in ("continuous", "discrete"):
             raise ValueError(f"measurement = {self.measurement!r}: use 'continuous' or 'discrete'")
+        if self.prediction is None:
+            self.prediction = "linearized" if self.measurement == "discrete" else "extrapolated"
+        if self.prediction not in ("extrapolated", "linearized"):
+            raise ValueError(f"prediction = {self.prediction!r}: use 'extrapolated' or 'linearized'")
         if self.refresh_every < 1:
             raise ValueError(f"refresh_every = {self.refresh_every!r} must be at least 1")
         if self.refresh_spread is None:
@@ -304,6 +322,8 @@ class EKFObserver:
         self.dw = self.kinematics.accelerations(self.state)
         self.zd = self.w.copy()
         self._dw_previous: np.ndarray | None = None
+        self._last_step: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # (z, w, dw) one step back
+        self._no_last_step = (np.zeros(ni),) * 3      # its placeholder in the compiled call
         self._newton_rate: float | None = None   # the last contraction Newton observed (first_theta of the next)
         self._refresh: RefreshInParts | None = None      # a periodic refresh under way
         self._blocks = self._linearization(self.state)
@@ -357,7 +377,7 @@ class EKFObserver:
             transition = LyapunovTransition(*lyapunov_transition(a, np.ascontiguousarray(self.theta), self.dt))
         else:
             transition = LyapunovTransition.of(a, self.theta, self.dt)
-        return Linearization(mbar, -mbar @ dz, -mbar @ dw, a, transition)
+        return Linearization(mbar, -mbar @ dz, -mbar @ dw, a, transition, linearized_model(dz, dw, self.dt))
 
     def _jacobian_of_f(self, state: KinematicState, columns: tuple[int, int] | None = None
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -560,7 +580,7 @@ class EKFObserver:
     # ------------------------------------------------------------------ one step
     def _prior(self, t: float, kinematics_at_prediction: bool = True) -> _Prior:
         """The model's prediction of ``t`` from the current estimate, its kinematics and P-."""
-        start = StepStart(self.t, self.state, self.z, self.zd, self.w, self.dw, self._dw_previous)
+        start = StepStart(self.t, self.state, self.z, self.zd, self.w, self.dw, self._dw_step())
         pred = start.predict(self.dt, self.kinematics.iz)
         state = None          # None: no sensor can be read there; the step itself says more
         if kinematics_at_prediction:
@@ -679,11 +699,30 @@ class EKFObserver:
         drive, rate, acc, inputs = k._inputs_at(t)
         have_last = isinstance(k._last_factor, BlockFactor)
         last = k._last_factor if have_last else k._no_factor
+        dw_step = self._dw_step()
         c = np.ascontiguousarray
         return (k.compiled, float(t), float(self.dt), drive, rate, acc, inputs, s.q, s.qd, s.c, s.r,
                 c(self.z, dtype=float), c(self.zd, dtype=float), c(self.w, dtype=float), c(self.dw, dtype=float),
-                c(self.dw if self._dw_previous is None else self._dw_previous, dtype=float),
-                self._dw_previous is not None, last.lu, last.piv, last.lower, have_last)
+                np.zeros(self.layout.n_z) if dw_step is None else c(dw_step, dtype=float),
+                last.lu, last.piv, last.lower, have_last)
+
+    def _dw_step(self) -> np.ndarray | None:
+        """The change of dw predicted over the next step (:mod:`observer.natural.step_prediction`).
+
+        ``prediction="extrapolated"``: from the last two steps. ``"linearized"``: from the
+        model linearized with the held A, and the drift ``b`` over the last step with the same
+        A where no update moved the state since (else ``b = 0``).
+        """
+        if self.prediction == "extrapolated":
+            return extrapolated_dw_step(self.dw, self._dw_previous)
+        model = self._blocks.linearized
+        last = self._last_step
+        if isinstance(self.kinematics, CompiledMatrixR):   # the same functions compiled: one call
+            no = self._no_last_step if last is None else last
+            return linearized_dw_step_from(self.z, self.zd, self.w, self.dw, *no, last is not None, self.dt, *model)
+        drift = np.zeros(self.layout.n_z) if last is None else unexplained_dw_change(
+            *last, self.z, self.w, self.dw, model.a_wz, model.a_ww)
+        return linearized_dw_step(self.zd, self.w, self.dw, self.dt, *model, drift)
 
     def _kernel_newton(self) -> tuple:
         """The last arguments of the one-call kernels: the Newton-Raphson's tolerances and limits."""
@@ -798,6 +837,7 @@ class EKFObserver:
         if not (isinstance(self.kinematics, CompiledMatrixR) and is_positive_definite(np.ascontiguousarray(p_new))):
             check_positive_semidefinite("P", p_new, f"at t = {t:.6f} s")   # the compiled test decides the usual case
         self._dw_previous = None if jumped else self.dw
+        self._last_step = None if jumped else (self.z, self.w, self.dw)
         self.t, self.z, self.w, self.dw, self.zd, self.state = t, step.z, step.w, step.dw, step.zd, step.state
         self.p = p_new
         if step.newton_rate is not None:

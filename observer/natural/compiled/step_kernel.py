@@ -25,6 +25,8 @@ _newton_verdict = njit(newton_rule.newton_verdict)
 # the reference's predictions of z_{n+1} and of q there, compiled from their own source
 _predicted_positions = njit(step_prediction.predicted_positions)
 _predicted_configuration = njit(step_prediction.predicted_configuration)
+_linearized_dw_step = njit(step_prediction.linearized_dw_step)
+_unexplained_dw_change = njit(step_prediction.unexplained_dw_change)
 
 #: a position correction below ROUNDOFF |z| is rounding noise (observer.trapezoidal.ROUNDOFF)
 ROUNDOFF = 16.0 * np.finfo(float).eps
@@ -51,8 +53,16 @@ def _velocities(z, zhat, dt, k1, c1, c2, d0, use_c2, lu_l, piv_l):
 
 
 @njit(cache=True)
+def linearized_dw_step_from(z, zd, w, dw, last_z, last_w, last_dw, has_last, dt, a_wz, a_ww, j_inverse):
+    """The linearized prediction's ``dw_step`` (:mod:`observer.natural.step_prediction`), with
+    the drift over the last step ``(last_z, last_w, last_dw) -> (z, w, dw)`` if ``has_last``."""
+    drift = _unexplained_dw_change(last_z, last_w, last_dw, z, w, dw, a_wz, a_ww) if has_last else np.zeros(z.size)
+    return _linearized_dw_step(zd, w, dw, dt, a_wz, a_ww, j_inverse, drift)
+
+
+@njit(cache=True)
 def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
-                q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_prev, has_prev,
+                q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_step,
                 k1, k2, c1, c2, use_c2, d0, rkr, rcr,
                 has_first, f_q, f_qd, f_r, f_lu, f_piv, f_lower,
                 l_lu, l_piv, l_lower, has_last,
@@ -66,7 +76,7 @@ def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     eye = np.eye(ni)
     # ---- prediction (StepStart.predict)
     qdd = matvec(r_s, dw_s) + c_s
-    zp = _predicted_positions(z_s, zd_s, dw_s, dw_prev, has_prev, dt)
+    zp = _predicted_positions(z_s, zd_s, dw_s, dw_step, dt)
     zhat = 2.0 / dt * z_s + zd_s
     q_guess = _predicted_configuration(q_s, qd_s, qdd, r_s, cs.iz, zp, dt)
     what = 2.0 / dt * w_s + dw_s
@@ -168,7 +178,7 @@ def warm_up_step(cs, q, qd, c, r, z, drive, inputs, factor) -> None:
     ni = r.shape[1]
     zeros, eye = np.zeros(ni), np.eye(ni)
     no = np.zeros((ni, 0))
-    step_kernel(cs, 0.0, 1e-3, drive, drive, drive, inputs, q, qd, c, r, z, zeros, zeros, zeros, zeros, False,
+    step_kernel(cs, 0.0, 1e-3, drive, drive, drive, inputs, q, qd, c, r, z, zeros, zeros, zeros, zeros,
                 no, no, np.zeros((0, ni)), np.zeros((0, ni)), False, np.zeros(0), eye, eye,
                 False, q, qd, r, factor.lu, factor.piv, factor.lower, factor.lu, factor.piv, factor.lower, False,
                 DEFAULT_ACCELERATION_TOL, 1, CONTRACTION_LIMIT, 1e-11, 1, 0.5)
