@@ -37,6 +37,7 @@ KERNEL_SOURCES = (
     _OBSERVER / "kernel_cache.py",
     _OBSERVER / "natural" / "newton_rule.py",
     _OBSERVER / "natural" / "step_prediction.py",
+    _OBSERVER / "sensors" / "product_terms.py",
     _VEHICLE / "tire.py",
 )
 

@@ -27,14 +27,17 @@ from observer.integrator import TrapezoidalIntegrator
 from observer.natural.coordinates import block, constant
 from observer.natural.forces import PointSpringDamper
 from observer.natural.matrix_r import MatrixR
-from observer.natural.mechanisms import four_bar
+from observer.natural.mechanisms import four_bar, pendulum
 from observer.natural.multibody import MultibodySystem
 from observer.natural.sensitivities import acceleration_sensitivities, velocity_sensitivity
 from observer.sensors.kinds import (
     BodyAccelerometer, BodyGyro, CoordinateRateSensor, CoordinateSensor, PointPositionSensor, PointVelocitySensor,
     ProjectedDisplacementSensor,
 )
-from observer.sensors.measurement import MeasurementPoint, SensorInfo, sensor_jacobians, sensor_output
+from observer.sensors.measurement import (
+    MeasurementPoint, SensorInfo, sensor_jacobians, sensor_output, stack_measurement,
+)
+from observer.sensors.product_terms import evaluate_products, product_table
 from vehicle.maneuver import load_maneuver, maneuver_from_dict
 from vehicle.parameters import load_parameters
 from vehicle.tire import tire_wrench
@@ -303,6 +306,69 @@ def test_sensor_partials_against_finite_differences(sensor):
         scale = max(np.abs(fd).max(), 1.0)
         assert np.abs(analytic - fd).max() / scale < 1e-9, which
     assert sensor.output(q, qd, qdd).shape == (sensor.info.size,)
+
+
+@pytest.mark.parametrize("sensor", _all_kind_sensors(), ids=lambda s: f"{type(s).__name__}-{s.info.name}-{s.n}")
+def test_product_terms_give_each_kinds_output_and_partials(sensor):
+    """The compiled form of every kind (observer.sensors.product_terms) against its own
+    ``output`` and ``partials`` at random vectors: equal to rounding (tolerance 1e-13 of
+    the largest value)."""
+    rng = np.random.default_rng(12)
+    q, qd, qdd = rng.normal(size=(3, sensor.n))
+    table = product_table({sensor.info.name: sensor}, [sensor.info.name])
+    h, partials = evaluate_products(*table[:7], table.channels, q, qd, qdd)
+    out = sensor.output(q, qd, qdd)
+    assert np.abs(h - out).max() <= 1e-13 * max(np.abs(out).max(), 1.0)
+    for which, analytic in enumerate(sensor.partials(q, qd, qdd)):
+        expected = np.zeros((sensor.info.size, sensor.n)) if analytic is None else analytic
+        assert np.abs(partials[which] - expected).max() <= 1e-13 * max(np.abs(expected).max(), 1.0), which
+
+
+def test_stacked_product_terms_equal_the_sensors_own_chain_rule(car_state):
+    """stack_measurement on the compiled form (one call for the sample, the chain rule once)
+    against each sensor's own partials: every car sensor in one sample, on the moving car,
+    with A21 and A22 of the model; h, C1, C2 and R_d equal to 1e-12 of their largest value."""
+    car, k, z, w, t = car_state
+    sensors = car_sensors(car)
+    state = k.kinematics(k.system.coordinates.initial_vector(), z, w, t)
+    rng = np.random.default_rng(5)
+    a21, a22 = rng.normal(size=(2, 14, 14))
+    point = MeasurementPoint(k, state, k.accelerations(state), a21, a22)
+    sample = {name: np.zeros(sensor.info.size) for name, sensor in sensors.items()}
+    plain = stack_measurement(sensors, sample, point)
+    compiled = stack_measurement(sensors, sample, point, product_table(sensors, list(sample)))
+    assert compiled.names == plain.names
+    for a, b in ((compiled.h, plain.h), (compiled.c1, plain.c1), (compiled.c2, plain.c2)):
+        assert np.abs(a - b).max() <= 1e-12 * np.abs(b).max()
+    np.testing.assert_array_equal(compiled.sample_covariance, plain.sample_covariance)
+    position_only = {"suspension": sample["suspension"], "gnss_position": sample["gnss_position"]}
+    assert stack_measurement(sensors, position_only, point, product_table(sensors, list(position_only))).c2 is None
+
+
+def test_a_sensor_without_product_terms_keeps_the_observer_on_its_python_sensors():
+    """A user's sensor in plain Python (no product_terms) on the compiled path: a
+    CompiledPathWarning names it, and the observer reads its sensors through their own methods."""
+    from observer.natural.compiled.kinematics import CompiledPathWarning, compiled_kinematics
+
+    class PlainGyro:
+        def __init__(self, inner):
+            self.info, self.level, self._inner = inner.info, inner.level, inner
+
+        def output(self, q, qd, qdd):
+            return self._inner.output(q, qd, qdd)
+
+        def partials(self, q, qd, qdd):
+            return self._inner.partials(q, qd, qdd)
+
+    mech = pendulum()
+    k = compiled_kinematics(mech.kinematics)
+    inner = BodyGyro(_info("gyro", 3), mech.bodies["bar"], mech.system.n)
+    with pytest.warns(CompiledPathWarning, match="'gyro'.*no product_terms"):
+        obs = EKFObserver(k, np.array([-0.5]), np.zeros(1), 1e-3, np.eye(2) * 1e-4, None, np.eye(2) * 1e-2,
+                          sensors=[PlainGyro(inner)], measurement="discrete")
+    assert obs._product_tables is None
+    est = obs.update(1e-3, {"gyro": inner.output(obs.state.q, obs.state.qd, None) + 0.01})
+    assert not est.predict_only
 
 
 # ============================================================================ 3. closed forms

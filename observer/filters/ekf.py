@@ -67,6 +67,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar, NamedTuple
 
 import dataclasses
+import warnings
 
 import numpy as np
 import scipy.linalg as la
@@ -85,7 +86,7 @@ from observer.filters.refresh_in_parts import RefreshInParts
 from observer.filters.state_layout import StateLayout
 from observer.filters.van_loan_kernel import lyapunov_transition
 from observer.natural.compiled.dense_kernels import is_positive_definite
-from observer.natural.compiled.kinematics import BlockFactor, CompiledMatrixR
+from observer.natural.compiled.kinematics import BlockFactor, CompiledMatrixR, CompiledPathWarning
 from observer.natural.compiled.step_kernel import CONTRACTION_LIMIT, linearized_dw_step_from
 from observer.integrator import TrapezoidalIntegrator
 from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
@@ -93,6 +94,7 @@ from observer.natural.step_prediction import (
     LinearizedModel, linearized_dw_step, linearized_model, unexplained_dw_change,
 )
 from observer.sensors.kinds import CoordinateSensor, coordinate_sensor
+from observer.sensors.product_terms import ProductTable, evaluate_products, has_product_terms, product_table
 from observer.sensors.measurement import (
     MeasurementPoint, Sensor, StackedMeasurement, check_sample, sensor_table, stack_measurement,
 )
@@ -331,6 +333,7 @@ class EKFObserver:
             self._one_call_update and isinstance(self.kinematics, CompiledMatrixR) and self.measurement == "continuous"
             and not bias_index) else None
         self._coordinate_stacks: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, tuple[str, ...]]] = {}
+        self._product_tables = _product_tables(self.kinematics, self.sensors)
         find_blas_libraries()      # now, not in the first update (which took 3 ms more than the others)
         if isinstance(self.kinematics, CompiledMatrixR):     # compile (or load) the kernels now, not in an update
             is_positive_definite(np.ascontiguousarray(self.p))
@@ -345,6 +348,9 @@ class EKFObserver:
                 b, c = self._blocks, np.ascontiguousarray
                 model_step_update(*self._kernel_start(self.t), c(self.p), c(b.transition.f), c(b.transition.q_d),
                                   c(b.rkr), c(b.rcr), *self._kernel_newton())
+            if self._product_tables is not None:     # the sensors' compiled form
+                table, s = self._products_of(dict.fromkeys(self.sensors)), self.state
+                evaluate_products(*table[:7], table.channels, s.q, s.qd, np.zeros_like(s.q))
             if self.measurement == "discrete":
                 gated_discrete_measurement(np.ascontiguousarray(self.p), np.zeros(0), np.zeros(0),
                                            np.zeros((0, self.layout.size)), np.zeros((0, 0)), np.inf)
@@ -534,7 +540,7 @@ class EKFObserver:
         if sample:
             lay, a = self.layout, step.tangent.a if hasattr(step.tangent, "a") else self._blocks.a
             point = MeasurementPoint(self.kinematics, step.state, step.dw, a[lay.w, lay.z], a[lay.w, lay.w])
-            stacked = stack_measurement(self.sensors, sample, point)
+            stacked = stack_measurement(self.sensors, sample, point, self._products_of(sample))
             stacked = dataclasses.replace(stacked, h=stacked.h + self._bias_of(stacked))
             c_all = self._c(stacked)
             if isinstance(self.kinematics, CompiledMatrixR):    # the same steps in one compiled call
@@ -596,8 +602,18 @@ class EKFObserver:
         lay = self.layout
         zdd = self.kinematics.accelerations(prior.state) if self._needs_accelerations else None
         point = MeasurementPoint(self.kinematics, prior.state, zdd, a[lay.w, lay.z], a[lay.w, lay.w])
-        return stack_measurement(self.sensors, sample, point)
+        return stack_measurement(self.sensors, sample, point, self._products_of(sample))
 
+    def _products_of(self, sample: Mapping[str, np.ndarray]) -> ProductTable | None:
+        """The product table of the sample's sensors (compiled path; None: the sensors' own
+        methods), built once per combination."""
+        if self._product_tables is None or not sample:
+            return None
+        present = tuple(sample)
+        table = self._product_tables.get(present)
+        if table is None:
+            table = self._product_tables[present] = product_table(self.sensors, present)
+        return table
     def _c(self, meas: StackedMeasurement) -> np.ndarray:
         """``C = [C1 C2 C_b]`` (m x state size; ``C_b`` picks the bias of a channel that has one)."""
         c = np.zeros((meas.size, self.layout.size))
@@ -869,6 +885,21 @@ class TwoSizeObserver(EKFObserver):
         self.counters["residual_evaluations"] += result.residual_evaluations
         return StepResult(result.t, result.state, result.z, result.zd, result.w, result.dw, result.iterations,
                           result.residual_evaluations, result.factorizations, self._blocks, False, result.newton_rate)
+
+
+def _product_tables(kinematics: MatrixR, sensors: Mapping[str, Sensor]) -> dict[tuple[str, ...], ProductTable] | None:
+    """An empty cache of product tables on the compiled path (:mod:`observer.sensors.product_terms`),
+    or None: the reference path, or a sensor without ``product_terms`` (with a
+    :class:`CompiledPathWarning` naming it; its sensors are then read in Python)."""
+    if not isinstance(kinematics, CompiledMatrixR):
+        return None
+    plain = [name for name, sensor in sensors.items() if not has_product_terms(sensor)]
+    if plain:
+        warnings.warn(f"sensor {plain[0]!r} ({type(sensors[plain[0]]).__name__}) has no product_terms: the "
+                      "observer reads its sensors through their Python output and partials", CompiledPathWarning,
+                      stacklevel=3)
+        return None
+    return {}
 
 
 def _coordinate_sensors(sensors: Mapping[str, Sensor]) -> dict[str, tuple[np.ndarray, np.ndarray, tuple[str, ...]]] | None:

@@ -35,6 +35,7 @@ from observer.natural.bodies import NaturalBody
 from observer.natural.coordinates import Linear3
 from observer.natural.matrix_r import MatrixR
 from observer.sensors.measurement import Sensor, SensorInfo
+from observer.sensors.product_terms import QD, QDD, Q, ProductTerm, linear_term, unit
 
 
 def _selection(index: tuple[int, ...], n: int) -> np.ndarray:
@@ -76,6 +77,10 @@ class CoordinateSensor:
     def partials(self, q, qd, qdd):
         return self._h_q, None, None
 
+    def product_terms(self) -> tuple[ProductTerm, ...]:
+        """``e_i . q`` per channel (:mod:`observer.sensors.product_terms`)."""
+        return tuple(linear_term(k, unit(self.n, i), 0.0, Q) for k, i in enumerate(self.index))
+
 
 @dataclass(frozen=True)
 class CoordinateRateSensor:
@@ -99,6 +104,10 @@ class CoordinateRateSensor:
     def partials(self, q, qd, qdd):
         return self._partials
 
+    def product_terms(self) -> tuple[ProductTerm, ...]:
+        """``e_i . qd`` per channel."""
+        return tuple(linear_term(k, unit(self.n, i), 0.0, QD) for k, i in enumerate(self.index))
+
 
 @dataclass(frozen=True)
 class PointPositionSensor:
@@ -118,6 +127,11 @@ class PointPositionSensor:
     def partials(self, q, qd, qdd):
         return self.point.matrix(self.n), None, None
 
+    def product_terms(self) -> tuple[ProductTerm, ...]:
+        """``C_P[k] . q + c_P[k]`` per component."""
+        c_p = self.point.matrix(self.n)
+        return tuple(linear_term(k, c_p[k], self.point.const[k], Q) for k in range(3))
+
 
 @dataclass(frozen=True)
 class PointVelocitySensor:
@@ -136,6 +150,11 @@ class PointVelocitySensor:
 
     def partials(self, q, qd, qdd):
         return np.zeros((3, self.n)), self.point.matrix(self.n), None
+
+    def product_terms(self) -> tuple[ProductTerm, ...]:
+        """``C_P[k] . qd`` per component."""
+        c_p = self.point.matrix(self.n)
+        return tuple(linear_term(k, c_p[k], 0.0, QD) for k in range(3))
 
 
 def _block(q: np.ndarray, start: int) -> np.ndarray:
@@ -168,6 +187,12 @@ class BodyGyro:
             h_q[k, ax[j]:ax[j] + 3] += _block(qd, ax[i])
             h_qd[k, ax[i]:ax[i] + 3] += _block(q, ax[j])
         return h_q, h_qd, None
+
+    def product_terms(self) -> tuple[ProductTerm, ...]:
+        """``sum_l q[v_j + l] qd[v_i + l]`` per component."""
+        ax, n = self.body.axes, self.n
+        return tuple(ProductTerm(k, unit(n, ax[j] + l), 0.0, Q, unit(n, ax[i] + l), 0.0, QD)
+                     for k, (i, j) in enumerate(self._PAIRS) for l in range(3))
 
 
 @dataclass(frozen=True)
@@ -211,6 +236,12 @@ class BodyAccelerometer:
             h_qdd[k] = _block(q, s) @ c_p
         return h_q, np.zeros((3, self.n)), h_qdd
 
+    def product_terms(self) -> tuple[ProductTerm, ...]:
+        """``sum_l q[v_k + l] (C_P[l] . qdd - g_l)`` per component."""
+        c_p, n = self._point_matrix, self.n
+        return tuple(ProductTerm(k, unit(n, s + l), 0.0, Q, np.array(c_p[l]), -float(self.gravity[l]), QDD)
+                     for k, s in enumerate(self.body.axes) for l in range(3))
+
 
 @dataclass(frozen=True)
 class ProjectedDisplacementSensor:
@@ -233,6 +264,13 @@ class ProjectedDisplacementSensor:
         rel = self.a.value(q) - self.b.value(q)
         h_q = self.direction.value(q) @ (self.a - self.b).matrix(self.n) + rel @ self.direction.matrix(self.n)
         return h_q[None, :], None, None
+
+    def product_terms(self) -> tuple[ProductTerm, ...]:
+        """``sum_l ((a - b)[l] . q + (a0 - b0)[l]) (d[l] . q + d0[l])``."""
+        rel, n = self.a - self.b, self.n
+        m_rel, m_dir = rel.matrix(n), self.direction.matrix(n)
+        return tuple(ProductTerm(0, m_rel[l], float(rel.const[l]), Q, m_dir[l], float(self.direction.const[l]), Q)
+                     for l in range(3))
 
 
 def coordinate_sensor(kinematics: MatrixR, name: str, names: Sequence[str] | None, sample_covariance: np.ndarray

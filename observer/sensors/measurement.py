@@ -27,6 +27,7 @@ from typing import Protocol
 import numpy as np
 
 from observer.natural.matrix_r import KinematicState, MatrixR
+from observer.sensors.product_terms import ProductTable, evaluate_products
 
 
 class MeasurementError(ValueError):
@@ -132,7 +133,14 @@ def sensor_output(sensor: Sensor, point: MeasurementPoint) -> np.ndarray:
 def sensor_jacobians(sensor: Sensor, point: MeasurementPoint) -> tuple[np.ndarray, np.ndarray | None]:
     """``C1 = dh/dz`` and ``C2 = dh/dw`` (None for a position-level sensor), module docstring."""
     s = point.state
-    h_q, h_qd, h_qdd = sensor.partials(s.q, s.qd, point.qdd)
+    return chain_rule(*sensor.partials(s.q, s.qd, point.qdd), point, sensor.info.name)
+
+
+def chain_rule(h_q: np.ndarray, h_qd: np.ndarray | None, h_qdd: np.ndarray | None, point: MeasurementPoint,
+               name: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """``C1, C2`` from the partials in q, qd, qdd (None: h does not read them) at ``point``
+    (module docstring); ``name`` names the sensors in an error."""
+    s = point.state
     c1 = h_q @ s.r
     c2 = None
     if h_qd is not None:
@@ -140,7 +148,7 @@ def sensor_jacobians(sensor: Sensor, point: MeasurementPoint) -> tuple[np.ndarra
         c2 = h_qd @ s.r
     if h_qdd is not None:
         if point.a21 is None or point.a22 is None:
-            raise ValueError(f"sensor {sensor.info.name!r} reads accelerations: C1, C2 need the model's "
+            raise ValueError(f"sensor {name!r} reads accelerations: C1, C2 need the model's "
                              "A21 = dzdd/dz and A22 = dzdd/dw at the point")
         w_z, w_w = point.acceleration_sensitivities
         c1 = c1 + h_qdd @ (w_z + s.r @ point.a21)
@@ -172,9 +180,16 @@ class StackedMeasurement:
                                   tuple(self.names[i] for i in used))
 
 
-def stack_measurement(sensors: Mapping[str, Sensor], sample: Mapping[str, np.ndarray], point: MeasurementPoint
-                      ) -> StackedMeasurement:
-    """Evaluate the sensors named in ``sample`` at ``point`` and stack them in the sample's order."""
+def stack_measurement(sensors: Mapping[str, Sensor], sample: Mapping[str, np.ndarray], point: MeasurementPoint,
+                      products: ProductTable | None = None) -> StackedMeasurement:
+    """Evaluate the sensors named in ``sample`` at ``point`` and stack them in the sample's order.
+
+    ``products``: the :func:`~observer.sensors.product_terms.product_table` of those sensors
+    in that order (the compiled path): h and the partials of every channel in one compiled
+    call, and the chain rule once for the stack. None: each sensor's ``output`` and ``partials``.
+    """
+    if products is not None and sample:
+        return _stacked_products(sensors, sample, point, products)
     names: list[str] = []
     ys, hs, c1s, c2s, covs = [], [], [], [], []
     any_c2 = False
@@ -194,6 +209,24 @@ def stack_measurement(sensors: Mapping[str, Sensor], sample: Mapping[str, np.nda
         return StackedMeasurement((), empty, empty, np.zeros((0, ni)), None, np.zeros((0, 0)), ())
     return StackedMeasurement(tuple(sample), np.concatenate(ys), np.concatenate(hs), np.vstack(c1s),
                               np.vstack(c2s) if any_c2 else None, _block_diagonal(covs), tuple(names))
+
+
+def _stacked_products(sensors: Mapping[str, Sensor], sample: Mapping[str, np.ndarray], point: MeasurementPoint,
+                      products: ProductTable) -> StackedMeasurement:
+    """:func:`stack_measurement` from the sample's product table."""
+    present = [sensors[name] for name in sample]
+    level = max(sensor.level for sensor in present)
+    if level >= 2 and point.zdd is None:
+        raise ValueError(f"sensors {list(sample)} read accelerations: the point needs zdd")
+    s = point.state
+    qdd = point.qdd if level >= 2 else np.zeros_like(s.q)
+    h, partials = evaluate_products(*products[:7], products.channels, s.q, s.qd, qdd)
+    c1, c2 = chain_rule(partials[0], partials[1] if level >= 1 else None, partials[2] if level >= 2 else None,
+                        point, ", ".join(sample))
+    y = np.concatenate([np.asarray(value, dtype=float) for value in sample.values()])
+    names = tuple(channel for sensor in present for channel in sensor.info.channels)
+    return StackedMeasurement(tuple(sample), y, h, c1, c2,
+                              _block_diagonal([sensor.info.sample_covariance for sensor in present]), names)
 
 
 def _block_diagonal(blocks: list[np.ndarray]) -> np.ndarray:
