@@ -333,7 +333,9 @@ class EKFObserver:
             self._one_call_update and isinstance(self.kinematics, CompiledMatrixR) and self.measurement == "continuous"
             and not bias_index) else None
         self._coordinate_stacks: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, tuple[str, ...]]] = {}
-        self._product_tables = _product_tables(self.kinematics, self.sensors)
+        # the general sensors' compiled form, where the general path is the usual one (the
+        # coordinate sensors of the one-call update need none, and their observer does not compile it)
+        self._product_tables = _product_tables(self.kinematics, self.sensors) if self._coordinates is None else None
         find_blas_libraries()      # now, not in the first update (which took 3 ms more than the others)
         if isinstance(self.kinematics, CompiledMatrixR):     # compile (or load) the kernels now, not in an update
             is_positive_definite(np.ascontiguousarray(self.p))
