@@ -21,7 +21,7 @@ is an independent coordinate (the paper's).
 
 with ``f_d`` one step of the model's trapezoidal rule, Eqs. (14)-(20) with the Kalman
 terms zero: from ``(z_k, w_k)`` the position and velocity problems give ``q_k`` (seeded
-from the current estimate's q) and Eq. (6) gives ``dw_k = Mbar^{-1} Qbar``; then
+at the current estimate's q moved onto ``z_k`` along R) and Eq. (6) gives ``dw_k = Mbar^{-1} Qbar``; then
 ``g(z_{k+1}) = dt^2/4 [Mbar dw - Qbar]_{k+1} = 0`` (Eq. 19) is solved by Newton-Raphson
 and ``w_{k+1} = 2/dt z_{k+1} - (2/dt z_k + w_k)`` (Eq. 15).
 
@@ -88,6 +88,7 @@ from observer.filters.filter_interface import (
 from observer.filters.riccati import CovarianceError, check_covariance
 from observer.filters.state_layout import StateLayout
 from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
+from observer.natural.step_prediction import predicted_configuration
 from observer.sensors.kinds import CoordinateSensor, coordinate_sensor
 from observer.sensors.measurement import (
     MeasurementPoint, Sensor, check_sample, sensor_output, sensor_table,
@@ -237,7 +238,6 @@ class UnscentedObserver:
         self.w = np.asarray(self.w0, dtype=float).copy()
         self.dw = self.kinematics.accelerations(self.state)
         self._tangent: TangentBlocks | None = None
-        self._q_seed = self.state.q
         self._sigma_index = 0
         self._sigma_outputs: np.ndarray | None = None
         # R of the filter object is replaced at each update by the channels used
@@ -263,7 +263,7 @@ class UnscentedObserver:
         index, self._sigma_index = self._sigma_index, self._sigma_index + 1
         z, w = x[lay.z], x[lay.w]
         try:
-            state = k.kinematics(self._q_seed, z, w, t)      # Eqs. (3)-(4), seeded at the estimate
+            state = k.kinematics(self._seed(z, 0.0), z, w, t)      # Eqs. (3)-(4), seeded at the estimate
             start = StepStart(t, state, state.q[k.iz], w, w, k.accelerations(state))   # Eq. (6)
             result = step_function(k)(k, start, t + dt, dt, Correction.none(lay.n_z), self._tangent,
                                       self._refresh_tangent, self.acceleration_tol, self.max_iter)
@@ -285,12 +285,10 @@ class UnscentedObserver:
             columns = [position[i] for s in sensors for i in s.index]     # h = z[columns]
             return sigmas[:, lay.z][:, columns]
         accelerations = any(s.level >= 2 for s in sensors)
-        s, dt = self.state, self.dt
-        q_guess = s.q + dt * s.qd + 0.5 * dt**2 * (s.r @ self.dw + s.c)
         rows = []
         for x in sigmas:
             try:
-                state = k.kinematics(q_guess, x[lay.z], x[lay.w], t)
+                state = k.kinematics(self._seed(x[lay.z], self.dt), x[lay.z], x[lay.w], t)
                 point = MeasurementPoint(k, state, k.accelerations(state) if accelerations else None)
             except (PositionProblemError, np.linalg.LinAlgError) as exc:
                 raise SigmaPointError(f"UKF: a sigma point of the update at t = {t:.6f} s has no kinematic "
@@ -318,7 +316,6 @@ class UnscentedObserver:
     def _predict(self, t: float) -> None:
         """Sigma points through f_d from the estimate at ``self.t``: x- and P- at ``t``."""
         self._sigma_index = 0
-        self._q_seed = self.state.q
         try:
             self.filter.predict(t=self.t)
         except np.linalg.LinAlgError as exc:   # filterpy's Cholesky of (n + lambda) P
@@ -327,11 +324,16 @@ class UnscentedObserver:
         self._check_p(t, "prediction")
 
     def _mean_state(self, t: float) -> KinematicState:
-        """The kinematics at the new mean, seeded by a Taylor step of the last estimate's q."""
-        s, dt, lay = self.state, self.dt, self.layout
-        q_guess = s.q + dt * s.qd + 0.5 * dt**2 * (s.r @ self.dw + s.c)
-        x = self.filter.x
-        return self.kinematics.kinematics(q_guess, x[lay.z], x[lay.w], t)
+        """The kinematics at the new mean (seeded as :meth:`_seed`)."""
+        x, lay = self.filter.x, self.layout
+        return self.kinematics.kinematics(self._seed(x[lay.z], self.dt), x[lay.z], x[lay.w], t)
+
+    def _seed(self, z: np.ndarray, dt: float) -> np.ndarray:
+        """Where the position problem at ``z`` starts: the estimate's q stepped over ``dt`` by
+        Taylor and moved onto z along R (:func:`~observer.natural.step_prediction.predicted_configuration`;
+        ``dt = 0`` for the sigma points of the estimate's own instant)."""
+        s = self.state
+        return predicted_configuration(s.q, s.qd, s.r @ self.dw + s.c, s.r, self.kinematics.iz, z, dt)
 
     # ------------------------------------------------------------------ online API
     def update(self, t: float, y: Mapping[str, np.ndarray] | np.ndarray | None, u: Any = None) -> Estimate:
