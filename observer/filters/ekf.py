@@ -563,7 +563,8 @@ class EKFObserver:
             z, w = step.z + dx[self.layout.z], step.w + dx[self.layout.w]
             b_new = self.b + dx[self.layout.parameters]
             try:
-                state = self.kinematics.kinematics(step.state.q, z, w, t)
+                s = step.state      # the position problem starts at x- moved onto the corrected z along R
+                state = self.kinematics.kinematics(s.q + s.r @ (z - step.z), z, w, t)
                 dw = self.kinematics.accelerations(state)
                 if not (np.all(np.isfinite(state.q)) and np.all(np.isfinite(dw))):
                     raise NewtonError(f"non-finite corrected state at t = {t:.6f} s")
