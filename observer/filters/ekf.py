@@ -617,6 +617,7 @@ class EKFObserver:
         if table is None:
             table = self._product_tables[present] = product_table(self.sensors, present)
         return table
+
     def _c(self, meas: StackedMeasurement) -> np.ndarray:
         """``C = [C1 C2 C_b]`` (m x state size; ``C_b`` picks the bias of a channel that has one)."""
         c = np.zeros((meas.size, self.layout.size))

@@ -189,10 +189,10 @@ class BodyGyro:
         return h_q, h_qd, None
 
     def product_terms(self) -> tuple[ProductTerm, ...]:
-        """``sum_l q[v_j + l] qd[v_i + l]`` per component."""
+        """``sum_x q[v_j + x] qd[v_i + x]`` per component (x over the three Cartesian components)."""
         ax, n = self.body.axes, self.n
-        return tuple(ProductTerm(k, unit(n, ax[j] + l), 0.0, Q, unit(n, ax[i] + l), 0.0, QD)
-                     for k, (i, j) in enumerate(self._PAIRS) for l in range(3))
+        return tuple(ProductTerm(k, unit(n, ax[j] + x), 0.0, Q, unit(n, ax[i] + x), 0.0, QD)
+                     for k, (i, j) in enumerate(self._PAIRS) for x in range(3))
 
 
 @dataclass(frozen=True)
@@ -237,10 +237,10 @@ class BodyAccelerometer:
         return h_q, np.zeros((3, self.n)), h_qdd
 
     def product_terms(self) -> tuple[ProductTerm, ...]:
-        """``sum_l q[v_k + l] (C_P[l] . qdd - g_l)`` per component."""
+        """``sum_x q[v_k + x] (C_P[x] . qdd - g_x)`` per component."""
         c_p, n = self._point_matrix, self.n
-        return tuple(ProductTerm(k, unit(n, s + l), 0.0, Q, np.array(c_p[l]), -float(self.gravity[l]), QDD)
-                     for k, s in enumerate(self.body.axes) for l in range(3))
+        return tuple(ProductTerm(k, unit(n, s + x), 0.0, Q, np.array(c_p[x]), -float(self.gravity[x]), QDD)
+                     for k, s in enumerate(self.body.axes) for x in range(3))
 
 
 @dataclass(frozen=True)
@@ -266,11 +266,11 @@ class ProjectedDisplacementSensor:
         return h_q[None, :], None, None
 
     def product_terms(self) -> tuple[ProductTerm, ...]:
-        """``sum_l ((a - b)[l] . q + (a0 - b0)[l]) (d[l] . q + d0[l])``."""
+        """``sum_x ((a - b)[x] . q + (a0 - b0)[x]) (d[x] . q + d0[x])``."""
         rel, n = self.a - self.b, self.n
         m_rel, m_dir = rel.matrix(n), self.direction.matrix(n)
-        return tuple(ProductTerm(0, m_rel[l], float(rel.const[l]), Q, m_dir[l], float(self.direction.const[l]), Q)
-                     for l in range(3))
+        return tuple(ProductTerm(0, m_rel[x], float(rel.const[x]), Q, m_dir[x], float(self.direction.const[x]), Q)
+                     for x in range(3))
 
 
 def coordinate_sensor(kinematics: MatrixR, name: str, names: Sequence[str] | None, sample_covariance: np.ndarray
