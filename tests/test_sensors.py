@@ -345,6 +345,22 @@ def test_stacked_product_terms_equal_the_sensors_own_chain_rule(car_state):
     assert stack_measurement(sensors, position_only, point, product_table(sensors, list(position_only))).c2 is None
 
 
+def test_product_tables_only_where_the_general_sensor_path_is_the_usual_one(params):
+    """The paper observer's coordinate sensors take the one-call update: it builds no product
+    tables and so does not compile their kernel (5.5 s in a cold cache, in the README's main
+    command). A discrete observer of the esc sensors builds them; its first sample fills
+    the cache for that combination of sensors."""
+    maneuver = load_maneuver()
+    _, paper = car_observer(params, maneuver, 1e-3)
+    assert paper._product_tables is None
+    _, esc = car_observer(params, maneuver, 1e-3, sensors=("accelerometer", "gyro", "wheel_speed"),
+                          measurement="discrete")
+    s = esc.state
+    sample = {name: sensor.output(s.q, s.qd, s.r @ esc.dw + s.c) for name, sensor in esc.sensors.items()}
+    esc.update(1e-3, sample)
+    assert tuple(sample) in esc._product_tables
+
+
 def test_a_sensor_without_product_terms_keeps_the_observer_on_its_python_sensors():
     """A user's sensor in plain Python (no product_terms) on the compiled path: a
     CompiledPathWarning names it, and the observer reads its sensors through their own methods."""
