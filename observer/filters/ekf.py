@@ -117,7 +117,7 @@ class Linearization(NamedTuple):
     rcr: np.ndarray          # -dQbar/dw
     a: np.ndarray            # Eq. (9), 2 n_i square
     transition: LyapunovTransition   # exp(A dt) and Q_d over one step
-    linearized: LinearizedModel   # what the linearized prediction reads (step_prediction)
+    linearized: LinearizedModel | None   # what the linearized prediction reads (None: not used)
 
 
 class _Prior(NamedTuple):
@@ -323,7 +323,6 @@ class EKFObserver:
         self.w = np.asarray(self.w0, dtype=float).copy()
         self.dw = self.kinematics.accelerations(self.state)
         self.zd = self.w.copy()
-        self._dw_previous: np.ndarray | None = None
         self._last_step: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # (z, w, dw) one step back
         self._no_last_step = (np.zeros(ni),) * 3      # its placeholder in the compiled call
         self._newton_rate: float | None = None   # the last contraction Newton observed (first_theta of the next)
@@ -385,7 +384,8 @@ class EKFObserver:
             transition = LyapunovTransition(*lyapunov_transition(a, np.ascontiguousarray(self.theta), self.dt))
         else:
             transition = LyapunovTransition.of(a, self.theta, self.dt)
-        return Linearization(mbar, -mbar @ dz, -mbar @ dw, a, transition, linearized_model(dz, dw, self.dt))
+        linearized = linearized_model(dz, dw, self.dt) if self.prediction == "linearized" else None
+        return Linearization(mbar, -mbar @ dz, -mbar @ dw, a, transition, linearized)
 
     def _jacobian_of_f(self, state: KinematicState, columns: tuple[int, int] | None = None
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -734,7 +734,7 @@ class EKFObserver:
         A where no update moved the state since (else ``b = 0``).
         """
         if self.prediction == "extrapolated":
-            return extrapolated_dw_step(self.dw, self._dw_previous)
+            return extrapolated_dw_step(self.dw, None if self._last_step is None else self._last_step[2])
         model = self._blocks.linearized
         last = self._last_step
         if isinstance(self.kinematics, CompiledMatrixR):   # the same functions compiled: one call
@@ -856,7 +856,6 @@ class EKFObserver:
         those of this trajectory (the next prediction takes no jerk term)."""
         if not (isinstance(self.kinematics, CompiledMatrixR) and is_positive_definite(np.ascontiguousarray(p_new))):
             check_positive_semidefinite("P", p_new, f"at t = {t:.6f} s")   # the compiled test decides the usual case
-        self._dw_previous = None if jumped else self.dw
         self._last_step = None if jumped else (self.z, self.w, self.dw)
         self.t, self.z, self.w, self.dw, self.zd, self.state = t, step.z, step.w, step.dw, step.zd, step.state
         self.p = p_new

@@ -188,45 +188,44 @@ def stack_measurement(sensors: Mapping[str, Sensor], sample: Mapping[str, np.nda
     in that order (the compiled path): h and the partials of every channel in one compiled
     call, and the chain rule once for the stack. None: each sensor's ``output`` and ``partials``.
     """
-    if products is not None and sample:
-        return _stacked_products(sensors, sample, point, products)
-    names: list[str] = []
-    ys, hs, c1s, c2s, covs = [], [], [], [], []
+    if not sample:
+        empty = np.zeros(0)
+        return StackedMeasurement((), empty, empty, np.zeros((0, point.kinematics.n_independent)), None,
+                                  np.zeros((0, 0)), ())
+    present = [sensors[name] for name in sample]
+    h, c1, c2 = (_each_sensor(present, point) if products is None
+                 else _from_products(present, tuple(sample), point, products))
+    y = np.concatenate([np.asarray(value, dtype=float) for value in sample.values()])
+    names = tuple(channel for sensor in present for channel in sensor.info.channels)
+    return StackedMeasurement(tuple(sample), y, h, c1, c2,
+                              _block_diagonal([sensor.info.sample_covariance for sensor in present]), names)
+
+
+def _each_sensor(present: list[Sensor], point: MeasurementPoint) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """h, C1, C2 of the sensors ``present`` stacked, each from its own ``output`` and ``partials``."""
+    hs, c1s, c2s = [], [], []
     any_c2 = False
-    ni = point.kinematics.n_independent
-    for name, value in sample.items():
-        sensor = sensors[name]
-        ys.append(np.asarray(value, dtype=float))
+    for sensor in present:
         hs.append(sensor_output(sensor, point))
         c1, c2 = sensor_jacobians(sensor, point)
         c1s.append(c1)
         c2s.append(np.zeros_like(c1) if c2 is None else c2)
         any_c2 |= c2 is not None
-        covs.append(sensor.info.sample_covariance)
-        names.extend(sensor.info.channels)
-    if not ys:
-        empty = np.zeros(0)
-        return StackedMeasurement((), empty, empty, np.zeros((0, ni)), None, np.zeros((0, 0)), ())
-    return StackedMeasurement(tuple(sample), np.concatenate(ys), np.concatenate(hs), np.vstack(c1s),
-                              np.vstack(c2s) if any_c2 else None, _block_diagonal(covs), tuple(names))
+    return np.concatenate(hs), np.vstack(c1s), np.vstack(c2s) if any_c2 else None
 
 
-def _stacked_products(sensors: Mapping[str, Sensor], sample: Mapping[str, np.ndarray], point: MeasurementPoint,
-                      products: ProductTable) -> StackedMeasurement:
-    """:func:`stack_measurement` from the sample's product table."""
-    present = [sensors[name] for name in sample]
+def _from_products(present: list[Sensor], names: tuple[str, ...], point: MeasurementPoint,
+                   products: ProductTable) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """h, C1, C2 of the sensors ``present`` (named ``names``) from their product table."""
     level = max(sensor.level for sensor in present)
     if level >= 2 and point.zdd is None:
-        raise ValueError(f"sensors {list(sample)} read accelerations: the point needs zdd")
+        raise ValueError(f"sensors {list(names)} read accelerations: the point needs zdd")
     s = point.state
     qdd = point.qdd if level >= 2 else np.zeros_like(s.q)
     h, partials = evaluate_products(*products[:7], products.channels, s.q, s.qd, qdd)
     c1, c2 = chain_rule(partials[0], partials[1] if level >= 1 else None, partials[2] if level >= 2 else None,
-                        point, ", ".join(sample))
-    y = np.concatenate([np.asarray(value, dtype=float) for value in sample.values()])
-    names = tuple(channel for sensor in present for channel in sensor.info.channels)
-    return StackedMeasurement(tuple(sample), y, h, c1, c2,
-                              _block_diagonal([sensor.info.sample_covariance for sensor in present]), names)
+                        point, ", ".join(names))
+    return h, c1, c2
 
 
 def _block_diagonal(blocks: list[np.ndarray]) -> np.ndarray:
