@@ -13,7 +13,9 @@ Writes ``--out`` (default ``results/passat_observer/``): ``figure3.png`` (inputs
 RMS and maximum error of the model and of the observer against the prototype for each
 Fig. 4 quantity and each channel), with the command, revision, parameters and date.
 
-The prototype run is cached in ``--cache-dir`` (default ``.cache/prototype/``,
+While the prototype runs, a second process compiles the model's and the observer's kernels
+(:mod:`studies.kernel_warm_up`; on a machine with an empty numba cache that takes longer
+than the prototype's run). The prototype run is cached in ``--cache-dir`` (default ``.cache/prototype/``,
 :mod:`studies.prototype_cache`) and reused when the parameter file, the maneuver file, the
 step, the end time and the code of ``vehicle/`` are unchanged; the study says when it
 does. ``--no-cache`` runs the prototype anew and refreshes the cache entry.
@@ -34,6 +36,7 @@ from observer.car.covariances import ObserverCovariances
 from observer.car.simulate import simulate_model, simulate_observer
 from observer.metrics import error_metrics
 from studies.cli import positive_float, run_main
+from studies.kernel_warm_up import KernelWarmUp
 from studies.outputs import check_output_folder, study_output
 from studies.prototype_cache import DEFAULT_CACHE, prototype_run
 from studies.provenance import provenance, write_json
@@ -104,8 +107,15 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     model_params = params.with_extra_chassis_mass(100.0)
     maneuver = load_maneuver(args.maneuver)
     covariances = ObserverCovariances(dt=args.dt, xi_scale=args.xi_scale)
-    proto, cached = prototype_run(params, maneuver, args.dt, args.t_end, args.cache_dir, refresh=args.no_cache)
+    # the kernels compile in a second process while the prototype runs (studies.kernel_warm_up)
+    warm_up = KernelWarmUp(args.params, args.maneuver, args.dt,
+                           maneuver.t_end_s if args.t_end is None else args.t_end)
+    proto, cached = prototype_run(params, maneuver, args.dt, args.t_end, args.cache_dir, refresh=args.no_cache,
+                                  on_run=warm_up.start)
     print(f"prototype: {'cached run reused' if cached else 'run'}, CPU {proto.cpu_time_s:.1f} s", flush=True)
+    message = warm_up.wait()
+    if message:
+        print(message, flush=True)
     model = simulate_model(model_params, maneuver, args.dt, args.t_end)
     print(f"model: CPU {model.cpu_time_s:.1f} s", flush=True)
     observer, counters = simulate_observer(model_params, maneuver, proto, covariances)

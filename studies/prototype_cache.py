@@ -30,7 +30,7 @@ import os
 import tempfile
 import warnings
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from studies.provenance import REPO_ROOT
@@ -187,7 +187,8 @@ def simulate_prototype_run(params: VehicleParameters, maneuver: Maneuver, dt: fl
 
 
 def prototype_run(params: VehicleParameters, maneuver: Maneuver, dt: float, t_end: float | None,
-                  cache: Path | None, *, refresh: bool = False) -> tuple[VehicleRun, bool]:
+                  cache: Path | None, *, refresh: bool = False,
+                  on_run: Callable[[], None] | None = None) -> tuple[VehicleRun, bool]:
     """The prototype's run on ``maneuver``, from ``cache`` when an intact entry matches.
 
     Parameters
@@ -200,20 +201,26 @@ def prototype_run(params: VehicleParameters, maneuver: Maneuver, dt: float, t_en
         The cache folder; None: run the prototype and cache nothing.
     refresh
         Run the prototype even if an entry matches, and replace the entry (``--no-cache``).
+    on_run
+        Called just before the prototype runs (not when the run comes from the cache), e.g.
+        :meth:`studies.kernel_warm_up.KernelWarmUp.start`.
 
     Returns
     -------
     run, cached
         The run, and whether it came from the cache.
     """
-    if cache is None:
-        return simulate_prototype_run(params, maneuver, dt, t_end), False
-    key = cache_key(params.source, maneuver.source, dt, t_end)
-    if not refresh:
-        run = load_entry(cache, key)
-        if run is not None:
-            return run, True
+    if cache is not None:
+        key = cache_key(params.source, maneuver.source, dt, t_end)
+        if not refresh:
+            run = load_entry(cache, key)
+            if run is not None:
+                return run, True
+    if on_run is not None:
+        on_run()
     run = simulate_prototype_run(params, maneuver, dt, t_end)
+    if cache is None:
+        return run, False
     try:
         store_entry(cache, key, run)
     except OSError as exc:

@@ -74,6 +74,16 @@ def test_a_stored_run_is_reused(tmp_path, runs):
     assert not cached and runs == [1, 2]
 
 
+def test_on_run_is_called_only_when_the_prototype_runs(tmp_path, runs):
+    cache, calls = tmp_path / "cache", []
+    prototype_run(PARAMS, MANEUVER, DT, T_END, cache, on_run=lambda: calls.append(len(runs)))
+    assert calls == [0] and runs == [1]          # before the run
+    _, cached = prototype_run(PARAMS, MANEUVER, DT, T_END, cache, on_run=lambda: calls.append(len(runs)))
+    assert cached and calls == [0]
+    prototype_run(PARAMS, MANEUVER, DT, T_END, None, on_run=lambda: calls.append(len(runs)))
+    assert calls == [0, 1]
+
+
 def test_no_cache_folder_runs_and_stores_nothing(tmp_path, runs):
     run, cached = prototype_run(PARAMS, MANEUVER, DT, T_END, None)
     assert not cached and tag_of(run) == 1 and list(tmp_path.iterdir()) == []
