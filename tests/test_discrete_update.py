@@ -53,7 +53,7 @@ def _sensors(k: MatrixR, pos_std=0.03, vel_std=0.05):
 def _observer(cls=EKFObserver, **kw):
     k = _slider()
     return cls(k, np.array([0.1]), np.array([0.0]), DT, THETA, None, P0, acceleration_tol=1e-10,
-               sensors=_sensors(k), measurement="discrete", refresh_every=1, **kw)
+               sensors=_sensors(k), measurement="discrete", **{"refresh_every": 1, **kw})
 
 
 @pytest.mark.parametrize("cls", [EKFObserver, TwoSizeObserver])
@@ -150,3 +150,26 @@ def test_the_observer_run_keeps_innovations_and_nis_where_samples_came():
     assert run.z.shape == (n, 1) and run.state_std.shape == (n, 2)
     c = run.consistency()
     assert 0.2 < c["mean_nis_per_dof"] < 5.0 and c["rejected_samples"] == 0
+
+
+@pytest.mark.parametrize("every", [4, 1])
+def test_a_refresh_part_is_not_made_at_an_update_that_used_a_sample(every):
+    """Samples every ``every`` steps, a refresh every 4 spread over 2 parts: a part that falls
+    on an update that corrected the state goes to the next update (never two in a row)."""
+    obs = _observer(refresh_every=4, refresh_spread=2)
+    parts, used = [], []
+    make_part = obs._refresh_part
+    obs._refresh_part = lambda state: (parts.append(obs.counters["steps"]), make_part(state))
+    for k in range(1, 41):
+        estimate = obs.update(k * DT, {"position": np.array([0.1])} if k % every == 0 else None)
+        used.append(not estimate.predict_only)
+    parts_at = set(parts)
+    sampled = {k for k in range(1, 41) if used[k - 1]}
+    if every == 4:
+        assert sampled == set(range(4, 41, 4))
+        assert not parts_at & sampled                      # every refresh starts at a sample: deferred
+        assert sorted(parts_at) == [k + d for k in range(4, 37, 4) for d in (1, 2)]
+    else:                                                   # a sample at every update
+        assert all(k - 1 not in parts_at for k in parts_at)        # never two parts in a row
+        assert len(parts) >= 2 * 8
+    assert obs.counters["tangent_evaluations"] == 1 + len(parts) // 2

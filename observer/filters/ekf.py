@@ -187,6 +187,9 @@ class EKFObserver:
         1: the whole refresh at the refresh step. A refresh costs several updates' work, so
         at one update it is a latency spike; spread, it adds a fraction to each. With
         ``jacobian="eq10"`` the refresh is one part (Eq. 10 has no columns to share out).
+        A part that falls on an update that corrected the state with a discrete sample (the
+        costly kind) is made at the next update instead, unless the one before was deferred
+        already: the two costs do not add up at one update.
         None (default): ``min(15, refresh_every)`` for continuous measurements, one column
         pair per update on the car (on its first 3 s, against 8: p99 latency 0.42 instead of
         0.50 ms, 1.331 instead of 1.326 Newton iterations per step); ``min(4, refresh_every)``
@@ -327,6 +330,7 @@ class EKFObserver:
         self._no_last_step = (np.zeros(ni),) * 3      # its placeholder in the compiled call
         self._newton_rate: float | None = None   # the last contraction Newton observed (first_theta of the next)
         self._refresh: RefreshInParts | None = None      # a periodic refresh under way
+        self._part_deferred = False       # the last update's refresh part went to this one
         self._blocks = self._linearization(self.state)
         self._coordinates = _coordinate_sensors(self.sensors) if (
             self._one_call_update and isinstance(self.kinematics, CompiledMatrixR) and self.measurement == "continuous"
@@ -868,7 +872,14 @@ class EKFObserver:
         if self._refresh is None and self.counters["steps"] % self.refresh_every == 0:
             self._refresh = RefreshInParts(self.layout.n_z, 1 if self.jacobian == "eq10" else self.refresh_spread)
         if self._refresh is not None:
-            self._refresh_part(step.state)
+            # an update that corrected the state with a sample is the costly one: its part
+            # goes to the next update (never two in a row, so that samples at every step
+            # still let a refresh end)
+            if jumped and not self._part_deferred:
+                self._part_deferred = True
+            else:
+                self._part_deferred = False
+                self._refresh_part(step.state)
 
 
 @dataclass
