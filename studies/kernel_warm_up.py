@@ -54,9 +54,12 @@ def compile_kernels(params_file: str | None, maneuver_file: str | None, dt: floa
 
 
 def _child(params_file: str | None, maneuver_file: str | None, dt: float) -> None:
-    """The process's target: its exit code says whether the kernels were compiled (0) or not (1)."""
+    """The process's target: its exit code says whether the kernels are in the cache (0) or
+    not (1; 130 on Ctrl-C, which reaches it with the study). It prints nothing."""
     try:
         compile_kernels(params_file, maneuver_file, dt)
+    except KeyboardInterrupt:
+        raise SystemExit(130) from None
     except Exception:        # noqa: BLE001 - the study's own runs raise it, with their context
         raise SystemExit(1) from None
 
@@ -103,5 +106,5 @@ class KernelWarmUp:
         waited = time.perf_counter() - t0
         code = self._process.exitcode
         if code == 0:
-            return f"kernels: compiled beside the prototype (waited {waited:.1f} s for the rest)"
+            return f"kernels: compiled (or loaded from the cache) beside the prototype; waited {waited:.1f} s"
         return f"kernels: the compilation beside the prototype failed (exit code {code}); they compile now"

@@ -30,4 +30,4 @@ def test_what_the_process_runs_builds_and_steps_the_model_and_the_observer():
 def test_the_process_compiles_with_the_default_files():
     warm_up = KernelWarmUp(None, None, 1e-3, 22.9)
     warm_up.start()
-    assert warm_up.wait().startswith("kernels: compiled beside the prototype")
+    assert warm_up.wait().startswith("kernels: compiled (or loaded from the cache) beside the prototype")
