@@ -857,7 +857,8 @@ class EKFObserver:
         """The new estimate replaces the old one: the only place the observer's state changes.
 
         ``jumped``: a discrete update moved the state, so the last accelerations are not
-        those of this trajectory (the next prediction takes no jerk term)."""
+        those of this trajectory (the next prediction takes no jerk term), and a refresh part
+        due now waits for the next update (``refresh_spread``)."""
         if not (isinstance(self.kinematics, CompiledMatrixR) and is_positive_definite(np.ascontiguousarray(p_new))):
             check_positive_semidefinite("P", p_new, f"at t = {t:.6f} s")   # the compiled test decides the usual case
         self._last_step = None if jumped else (self.z, self.w, self.dw)
