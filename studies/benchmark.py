@@ -149,28 +149,13 @@ def esc_observer_run(params, maneuver, truth: VehicleRun, seed: int) -> dict:
             "stats": latency_stats(latency, None, truth.dt)}
 
 
-#: what the start-up measurement runs in a fresh process: build the car, 20 model steps, 20 observer updates
+#: what the start-up measurement runs in a fresh process (the warm-up process's work,
+#: studies.kernel_warm_up.start_up_run): build the car, 20 model steps, 20 observer updates
 _STARTUP_SCRIPT = """
-import time, numpy as np
+import time
 t0 = time.perf_counter()
-from observer.car.model import build_car
-from observer.car.inputs import maneuver_inputs
-from observer.car.simulate import car_observer, model_static_state
-from observer.integrator import TrapezoidalIntegrator
-from vehicle.maneuver import load_maneuver
-from vehicle.parameters import load_parameters
-compiled = {compiled}
-params, maneuver = load_parameters(), load_maneuver()
-car = build_car(params, compiled=compiled)
-car.inputs.set(maneuver_inputs(maneuver, 0.0))
-z = model_static_state(car)
-integ = TrapezoidalIntegrator(car.kinematics, z, np.zeros(z.size), 1e-3)
-for k in range(1, 21):
-    car.inputs.set(maneuver_inputs(maneuver, k * 1e-3))
-    integ.step()
-_, obs = car_observer(params, maneuver, 1e-3, compiled=compiled)
-for k in range(1, 21):
-    obs.update(k * 1e-3, integ.z)
+from studies.kernel_warm_up import start_up_run
+start_up_run(None, None, 1e-3, compiled={compiled})
 print(time.perf_counter() - t0)
 """
 

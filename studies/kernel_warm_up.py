@@ -23,14 +23,18 @@ import multiprocessing
 import time
 from pathlib import Path
 
-#: model steps and observer updates of the warm-up (as the benchmark's start-up measurement)
+#: model steps and observer updates of :func:`start_up_run`
 WARM_UP_STEPS = 20
 #: the shortest prototype run (simulated time, s) beside which the warm-up is started
 MIN_SIMULATED_S = 2.0
 
 
-def compile_kernels(params_file: str | None, maneuver_file: str | None, dt: float) -> None:
-    """Build the car and the paper's observer from these files and run ``WARM_UP_STEPS`` of each."""
+def start_up_run(params_file: str | None, maneuver_file: str | None, dt: float, compiled: bool = True) -> None:
+    """Build the car and the paper's observer from these files and run ``WARM_UP_STEPS`` of each
+    (on the compiled path, which compiles or loads every kernel they use, or on the reference).
+
+    What the warm-up process runs, and what :mod:`studies.benchmark` times as the start-up.
+    """
     import numpy as np
 
     from observer.car.inputs import maneuver_inputs
@@ -41,14 +45,14 @@ def compile_kernels(params_file: str | None, maneuver_file: str | None, dt: floa
     from vehicle.parameters import load_parameters
 
     params, maneuver = load_parameters(params_file), load_maneuver(maneuver_file)
-    car = build_car(params)
+    car = build_car(params, compiled=compiled)
     car.inputs.set(maneuver_inputs(maneuver, 0.0))
     z = model_static_state(car)
     integ = TrapezoidalIntegrator(car.kinematics, z, np.zeros(z.size), dt)
     for k in range(1, WARM_UP_STEPS + 1):
         car.inputs.set(maneuver_inputs(maneuver, k * dt))
         integ.step()
-    _, observer = car_observer(params, maneuver, dt)
+    _, observer = car_observer(params, maneuver, dt, compiled=compiled)
     for k in range(1, WARM_UP_STEPS + 1):
         observer.update(k * dt, integ.z)
 
@@ -57,7 +61,7 @@ def _child(params_file: str | None, maneuver_file: str | None, dt: float) -> Non
     """The process's target: its exit code says whether the kernels are in the cache (0) or
     not (1; 130 on Ctrl-C, which reaches it with the study). It prints nothing."""
     try:
-        compile_kernels(params_file, maneuver_file, dt)
+        start_up_run(params_file, maneuver_file, dt)
     except KeyboardInterrupt:
         raise SystemExit(130) from None
     except Exception:        # noqa: BLE001 - the study's own runs raise it, with their context

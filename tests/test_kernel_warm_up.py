@@ -2,7 +2,7 @@
 
 import pytest
 
-from studies.kernel_warm_up import MIN_SIMULATED_S, KernelWarmUp, compile_kernels
+from studies.kernel_warm_up import MIN_SIMULATED_S, KernelWarmUp, start_up_run
 
 
 def test_a_short_prototype_run_starts_no_process():
@@ -23,7 +23,7 @@ def test_a_failed_warm_up_is_reported_and_leaves_the_compilation_to_the_study(tm
 
 
 def test_what_the_process_runs_builds_and_steps_the_model_and_the_observer():
-    compile_kernels(None, None, 1e-3)    # raises if any part fails
+    start_up_run(None, None, 1e-3)      # raises if any part fails
 
 
 @pytest.mark.slow
