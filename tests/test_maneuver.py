@@ -26,6 +26,19 @@ def test_derivative_matches_finite_difference(t):
         assert profile.derivative(t) == pytest.approx(fd, rel=1e-5, abs=1e-9)
 
 
+def test_derivatives_are_value_rate_and_curvature_from_one_search():
+    m = load_maneuver()
+    times = np.concatenate([np.linspace(-1.0, m.t_end_s + 1.0, 4001), m.rack_m.times, m.rear_torque_N_m.times])
+    for profile in (m.rack_m, m.rear_torque_N_m):
+        for t in times:
+            t = float(t)
+            assert profile.derivatives(t) == (profile.value(t), profile.derivative(t), profile.second_derivative(t))
+    # the curvature is the rate's derivative inside a knot interval
+    t, h = 14.456, 1e-6
+    fd = (m.rack_m.derivative(t + h) - m.rack_m.derivative(t - h)) / (2 * h)
+    assert m.rack_m.derivatives(t)[2] == pytest.approx(fd, rel=1e-5)
+
+
 def test_no_overshoot_and_flat_plateaus():
     p = SmoothProfile.from_knots([[0, 0], [1, 10], [3, 10], [4, -5], [5, -5]], "x")
     t = np.linspace(-1, 6, 7001)

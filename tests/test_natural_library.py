@@ -394,6 +394,21 @@ def test_acceleration_term_is_second_time_derivative(car, car_state):
     car.inputs.follow(None)
 
 
+def test_driver_values_are_the_drivers_time_functions_in_row_order(car):
+    """``driver_values(t)`` (what the compiled kinematics read) holds f, df/dt, d2f/dt2 of
+    each driver row, as ``_drive`` puts them in the rows of Phi, Phi_t and Phi_tt."""
+    quad = car.system.quadratic
+    maneuver = load_maneuver()
+    car.inputs.follow(lambda time: maneuver_inputs(maneuver, time))
+    values = quad.driver_values(T_RACK)
+    assert values.shape == (3, 1) and values.flags["C_CONTIGUOUS"]
+    rack = maneuver.rack_m.derivatives(T_RACK)
+    assert tuple(values[:, 0]) == rack and all(v != 0.0 for v in rack)
+    for which in range(3):
+        np.testing.assert_array_equal(values[which], quad._drive(T_RACK, which)[quad._driver_rows])
+    car.inputs.follow(None)
+
+
 def car_state_rack_second_derivative():
     """``d2s/dt2`` of the default maneuver's rack at ``T_RACK``.
 

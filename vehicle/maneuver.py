@@ -91,33 +91,51 @@ class SmoothProfile:
             slopes[0] = slopes[-1] = 0.0
         return cls(tuple(arr[:, 0].tolist()), tuple(arr[:, 1].tolist()), tuple(slopes.tolist()))
 
+    def _segment(self, t: float) -> tuple[float, float, float, float, float, float]:
+        """``h, s, u_i, u_{i+1}, m_i, m_{i+1}`` of the knot interval holding t (inside the knots)."""
+        times = self.times
+        i = bisect_right(times, t) - 1
+        h = times[i + 1] - times[i]
+        return h, (t - times[i]) / h, self.values[i], self.values[i + 1], self.slopes[i], self.slopes[i + 1]
+
+    @staticmethod
+    def _cubic(h: float, s: float, u0: float, u1: float, m0: float, m1: float) -> tuple[float, float]:
+        """``u`` and ``du/dt`` on one interval (class docstring)."""
+        s2, s3 = s * s, s * s * s
+        value = (2 * s3 - 3 * s2 + 1) * u0 + (s3 - 2 * s2 + s) * h * m0 + (-2 * s3 + 3 * s2) * u1 + (s3 - s2) * h * m1
+        rate = ((6 * s2 - 6 * s) * u0 + (-6 * s2 + 6 * s) * u1) / h + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1
+        return value, rate
+
+    @staticmethod
+    def _curvature(h: float, s: float, u0: float, u1: float, m0: float, m1: float) -> float:
+        """``d2u/dt2`` on one interval."""
+        return ((12 * s - 6) * (u0 - u1)) / h**2 + ((6 * s - 4) * m0 + (6 * s - 2) * m1) / h
+
     def _evaluate(self, t: float) -> tuple[float, float]:
         times = self.times
         if t <= times[0]:
             return self.values[0], 0.0
         if t >= times[-1]:
             return self.values[-1], 0.0
-        i = bisect_right(times, t) - 1
-        h = times[i + 1] - times[i]
-        s = (t - times[i]) / h
-        u0, u1 = self.values[i], self.values[i + 1]
-        m0, m1 = self.slopes[i], self.slopes[i + 1]
-        s2, s3 = s * s, s * s * s
-        value = (2 * s3 - 3 * s2 + 1) * u0 + (s3 - 2 * s2 + s) * h * m0 + (-2 * s3 + 3 * s2) * u1 + (s3 - s2) * h * m1
-        rate = ((6 * s2 - 6 * s) * u0 + (-6 * s2 + 6 * s) * u1) / h + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1
-        return value, rate
+        return self._cubic(*self._segment(t))
 
     def second_derivative(self, t: float) -> float:
         """``d2u/dt2`` (piecewise linear; zero outside the knots)."""
         times = self.times
         if t <= times[0] or t >= times[-1]:
             return 0.0
-        i = bisect_right(times, t) - 1
-        h = times[i + 1] - times[i]
-        s = (t - times[i]) / h
-        u0, u1 = self.values[i], self.values[i + 1]
-        m0, m1 = self.slopes[i], self.slopes[i + 1]
-        return ((12 * s - 6) * (u0 - u1)) / h**2 + ((6 * s - 4) * m0 + (6 * s - 2) * m1) / h
+        return self._curvature(*self._segment(t))
+
+    def derivatives(self, t: float) -> tuple[float, float, float]:
+        """``u, du/dt, d2u/dt2`` at a scalar t from one knot search (the values of
+        :meth:`value`, :meth:`derivative` and :meth:`second_derivative`)."""
+        times = self.times
+        if t <= times[0]:
+            return self.values[0], 0.0, 0.0
+        if t >= times[-1]:
+            return self.values[-1], 0.0, 0.0
+        segment = self._segment(t)
+        return (*self._cubic(*segment), self._curvature(*segment))
 
     def value(self, t: float | np.ndarray) -> float | np.ndarray:
         """``u(t)``."""

@@ -46,8 +46,10 @@ class InputSample:
 
 def maneuver_inputs(maneuver: Maneuver, t: float) -> InputSample:
     """The maneuver's exact inputs at ``t`` (the paper's study: the inputs are known)."""
-    return InputSample(float(t), float(maneuver.rack(t)), float(maneuver.rack_rate(t)),
-                       float(maneuver.rack_m.second_derivative(t)), float(maneuver.torque(t)))
+    t = float(t)
+    rack, rate, acceleration = maneuver.rack_m.derivatives(t)
+    return InputSample(t, float(rack), float(rate), float(acceleration),
+                       float(maneuver.rear_torque_N_m.derivatives(t)[0]))
 
 
 class InputSignals:

@@ -12,7 +12,8 @@ same calls in the same order inside one kernel::
     prediction       z- = z + dt zd + dt^2/2 dw + dt^2/4 dw_step,   w- = 2/dt z- - zhat,
                      q_T = q + dt qd + dt^2/2 (R dw + c),  q- = q_T + R (z- - q_T[iz])
                                                                              (StepStart.predict)
-    kinematics       at (z-, w-) from q- and the last factorization          (Eqs. 4-5)
+    kinematics       q, qd, R at (z-, w-) from q- and the last factorization   (Eqs. 3-4; no c:
+                     the step's first trial point makes its own, at its own w)
     P-               F P F^T + Q_d                                           (the Lyapunov flow)
     measurement      innovation, gate, Riccati step, gain, correction limit, d0 at x-
     step             Eq. (19) by Newton-Raphson with K1, K2 of the used channels
@@ -67,8 +68,9 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     zhat = 2.0 / dt * z_s + zd_s
     wp = 2.0 / dt * zp - zhat
     q_guess = _predicted_configuration(q_s, qd_s, qdd, r_s, cs.iz, zp, dt)
-    status, pit, nfac, q_p, qd_p, c_p, r_p, lu_p, piv_p, lower_p, _ = kk.kinematics(
-        cs, q_guess, zp, wp, drive, drive_rate, drive_acc, l_lu, l_piv, l_lower, has_last, pos_tol, pos_max_iter)
+    # (the step's first trial point takes q, qd and R from here and makes its own c, at its own w)
+    status, pit, nfac, q_p, qd_p, r_p, lu_p, piv_p, lower_p, _ = kk.positions_and_velocities(
+        cs, q_guess, zp, wp, drive, drive_rate, l_lu, l_piv, l_lower, has_last, pos_tol, pos_max_iter)
     prior_counts = np.array([pit, nfac], dtype=np.int64)
     # ---- P- and the sensors at the prediction
     p_minus = f @ p @ np.ascontiguousarray(f.T) + q_d

@@ -29,6 +29,7 @@ What an update guarantees (:class:`observer.filters.ekf.EKFObserver`,
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import cache
@@ -155,7 +156,7 @@ def check_time(t: float, t_last: float, dt: float) -> None:
     """A sample's time stamp must be ``t_last + dt`` (relative tolerance 1e-9); raises
     :class:`MeasurementError` naming it."""
     expected = t_last + dt
-    if not np.isfinite(t) or abs(t - expected) > 1e-9 * max(1.0, abs(t)):
+    if not math.isfinite(t) or abs(t - expected) > 1e-9 * max(1.0, abs(t)):
         raise MeasurementError(
             f"measurement at t = {t!r} s: expected the next sample at t = {expected:.9g} s "
             f"(fixed step {dt} s, time stamps must increase by it)"

@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
-from observer.natural.compiled.dense_kernels import cholesky_lower, cholesky_solve_matrix, lower_solve, matmul, matvec
+from observer.natural.compiled.dense_kernels import cholesky_factor_solve, cholesky_lower, lower_solve, matmul, matvec
 
 
 @njit(cache=True)
@@ -43,9 +43,9 @@ def max_row_sum(m):
 
 
 @njit(cache=True)
-def gain_step_radius(cpc, xi, limit):
-    """Spectral radius of ``C P C^T Xi^{-1}`` (``cpc = C P C^T``), or an upper bound of it
-    no larger than ``limit``.
+def gain_step_radius(cpc, xi, low, limit):
+    """Spectral radius of ``C P C^T Xi^{-1}`` (``cpc = C P C^T``, ``low`` the lower Cholesky
+    factor of Xi), or an upper bound of it no larger than ``limit``.
 
     The row-sum bound first, as the reference; then, since the eigenvalues are those of
     the pencil ``(C P C^T, Xi)`` (Xi positive definite), ``radius <= limit`` exactly when
@@ -53,11 +53,8 @@ def gain_step_radius(cpc, xi, limit):
     it, and ``limit`` is returned as the bound. Only a radius beyond ``limit`` (the
     correction limit acts, and needs its value) takes the eigenvalue problem.
     """
-    low, ok = cholesky_lower(xi)
-    if not ok:
-        return np.inf
     # the row-sum bound of C K first, as the reference
-    ck = cholesky_solve_matrix(xi, np.ascontiguousarray(cpc))[0].T     # (Xi^{-1} C P C^T)^T = C P C^T Xi^{-1}
+    ck = cholesky_factor_solve(low, np.ascontiguousarray(cpc)).T     # (Xi^{-1} C P C^T)^T = C P C^T Xi^{-1}
     bound = max_row_sum(ck)
     if bound <= limit or bound == 0.0:
         return bound
@@ -78,7 +75,7 @@ def measurement_flow(p, c, xi, tau):
 
     ``P - P C^T S^{-1} C P`` with ``S = C P C^T + Xi / tau = L L^T`` as ``P - H^T H``,
     ``H = L^{-1} C P`` (P symmetric): the products with C skip its zeros (the paper's C
-    selects coordinates), and only one triangle of ``H^T H`` is formed.
+    selects coordinates), and ``H^T H`` is formed along the rows of H.
     """
     g = matmul(c, p)                                   # C P
     s = matmul(c, np.ascontiguousarray(g.T)) + xi / tau
@@ -87,14 +84,16 @@ def measurement_flow(p, c, xi, tau):
         return p.copy(), False
     h = lower_solve(low, g)
     n = p.shape[0]
+    hth = np.zeros((n, n))
+    for k in range(h.shape[0]):            # H^T H by rows of H: the inner loop runs along a row
+        for i in range(n):
+            f = h[k, i]
+            for j in range(n):
+                hth[i, j] += f * h[k, j]
     out = np.empty((n, n))
     for i in range(n):
-        for j in range(i + 1):
-            acc = 0.0
-            for k in range(h.shape[0]):
-                acc += h[k, i] * h[k, j]
-            out[i, j] = 0.5 * (p[i, j] + p[j, i]) - acc
-            out[j, i] = out[i, j]
+        for j in range(n):
+            out[i, j] = 0.5 * (p[i, j] + p[j, i]) - hth[i, j]
     return out, True
 
 
@@ -134,13 +133,14 @@ def measurement_step(p, f, q_d, c, xi, delta, c2, use_c2, nz, dt, max_gain_step,
         if not ok:
             return p_new, gain, scale, False
         cp = matmul(c, p_new)
-        kt, ok = cholesky_solve_matrix(xs, cp)
+        low, ok = cholesky_lower(xs)
         if not ok:
             return p_new, gain, scale, False
+        kt = cholesky_factor_solve(low, cp)
         gain = np.ascontiguousarray(kt.T)
         kz, kw = np.ascontiguousarray(gain[:nz]), np.ascontiguousarray(gain[nz:2 * nz])
         cpc = matmul(c, np.ascontiguousarray(cp.T))
-        excess = max(dt * gain_step_radius(cpc, xs, max_gain_step / dt) / max_gain_step,
+        excess = max(dt * gain_step_radius(cpc, xs, low, max_gain_step / dt) / max_gain_step,
                      np.max(np.abs(matvec(kz, delta))) / max_rate if delta.size else 0.0,
                      np.max(np.abs(matvec(kw, delta))) / max_acceleration if delta.size else 0.0)
         if use_c2:

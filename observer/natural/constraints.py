@@ -118,6 +118,7 @@ class QuadraticConstraints:
             self.b = np.zeros((m, n))
         self.c = np.array(self._c, dtype=float)
         self._driver_rows = np.array(sorted(self._drivers), dtype=int)
+        self._driver_row_list = tuple(sorted(self._drivers))
         self._drive_t: float | None = None
         self._drive_values = np.zeros((3, m))
         self._built = True
@@ -142,6 +143,11 @@ class QuadraticConstraints:
                 values[:, row] = self._drivers[row](t)
             self._drive_t, self._drive_values = t, values
         return self._drive_values[which]
+
+    def driver_values(self, t: float) -> np.ndarray:
+        """``f(t), df/dt, d2f/dt2`` (rows) of each driver, in row order (columns): ``(3, drivers)``."""
+        return np.array(tuple(zip(*(self._drivers[row](t) for row in self._driver_row_list))), dtype=float
+                        ).reshape(3, len(self._driver_row_list))
 
     def phi(self, q: np.ndarray, t: float) -> np.ndarray:
         """Phi(q, t)."""

@@ -69,11 +69,31 @@ def lu_solve(lu, piv, b):
 
 @njit(cache=True)
 def lu_solve_matrix(lu, piv, b):
-    """``A^{-1} B`` for the columns of B."""
-    out = np.empty_like(b)
-    for col in range(b.shape[1]):
-        out[:, col] = lu_solve(lu, piv, np.ascontiguousarray(b[:, col]))
-    return out
+    """``A^{-1} B`` for the columns of B (row by row, so that the inner loops run along B's
+    rows; each entry sees the operations of :func:`lu_solve` in the same order)."""
+    n, ncol = lu.shape[0], b.shape[1]
+    x = b.copy()
+    for k in range(n):
+        p = piv[k]
+        if p != k:
+            for col in range(ncol):
+                tmp = x[k, col]
+                x[k, col] = x[p, col]
+                x[p, col] = tmp
+    for i in range(n):
+        for j in range(i):
+            f = lu[i, j]
+            for col in range(ncol):
+                x[i, col] -= f * x[j, col]
+    for i in range(n - 1, -1, -1):
+        for j in range(i + 1, n):
+            f = lu[i, j]
+            for col in range(ncol):
+                x[i, col] -= f * x[j, col]
+        d = lu[i, i]
+        for col in range(ncol):
+            x[i, col] /= d
+    return x
 
 
 @njit(cache=True)
@@ -113,28 +133,38 @@ def cholesky_solve_matrix(a, b):
     low, ok = cholesky_lower(a)
     if not ok:
         return b.copy(), False
+    return cholesky_factor_solve(low, b), True
+
+
+@njit(cache=True)
+def cholesky_factor_solve(low, b):
+    """``A^{-1} B`` from the lower Cholesky factor L of A: ``L^{-1}``, then ``L^{-T}``."""
     x = lower_solve(low, b)
-    n = low.shape[0]
-    for col in range(b.shape[1]):       # L^T x = y
-        for i in range(n - 1, -1, -1):
-            acc = x[i, col]
-            for k in range(i + 1, n):
-                acc -= low[k, i] * x[k, col]
-            x[i, col] = acc / low[i, i]
-    return x, True
+    n, ncol = low.shape[0], b.shape[1]
+    for i in range(n - 1, -1, -1):       # L^T x = y, row by row
+        for k in range(i + 1, n):
+            f = low[k, i]
+            for col in range(ncol):
+                x[i, col] -= f * x[k, col]
+        d = low[i, i]
+        for col in range(ncol):
+            x[i, col] /= d
+    return x
 
 
 @njit(cache=True)
 def lower_solve(low, b):
-    """``L^{-1} B`` for lower triangular L."""
+    """``L^{-1} B`` for lower triangular L (row by row, the inner loops along B's rows)."""
     x = b.copy()
-    n = low.shape[0]
-    for col in range(b.shape[1]):
-        for i in range(n):
-            acc = x[i, col]
-            for k in range(i):
-                acc -= low[i, k] * x[k, col]
-            x[i, col] = acc / low[i, i]
+    n, ncol = low.shape[0], b.shape[1]
+    for i in range(n):
+        for k in range(i):
+            f = low[i, k]
+            for col in range(ncol):
+                x[i, col] -= f * x[k, col]
+        d = low[i, i]
+        for col in range(ncol):
+            x[i, col] /= d
     return x
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from observer.natural.compiled.dense_kernels import cholesky_solve
+from observer.natural.compiled.dense_kernels import cholesky_factor_solve, cholesky_lower, cholesky_solve
 from observer.natural.compiled.force_kernels import applied_forces
 from observer.natural.compiled.constraint_kernels import (
     acceleration_term, factor_blocks, phi, phi_q, seed_angles, solve_blocks, solve_blocks_vector,
@@ -185,9 +185,22 @@ def mass_times_matrix(sa, x):
 def project(sa, r, c, qforce):
     """Eq. (6): ``Mbar = R^T M R`` and ``Qbar = R^T (Q - M c)``."""
     mr = mass_times_matrix(sa, r)
-    mc = mass_times_vector(sa, c)
     n, ni = r.shape
     mbar = np.zeros((ni, ni))
+    for i in range(n):
+        for a in range(ni):
+            ria = r[i, a]
+            if ria != 0.0:
+                for b in range(ni):
+                    mbar[a, b] += ria * mr[i, b]
+    return mbar, projected_forces(sa, r, c, qforce)
+
+
+@njit(cache=True)
+def projected_forces(sa, r, c, qforce):
+    """``Qbar = R^T (Q - M c)`` of Eq. (6) alone (R, and so Mbar, unchanged)."""
+    mc = mass_times_vector(sa, c)
+    n, ni = r.shape
     qbar = np.zeros(ni)
     for i in range(n):
         f = qforce[i] - mc[i]
@@ -195,9 +208,26 @@ def project(sa, r, c, qforce):
             ria = r[i, a]
             if ria != 0.0:
                 qbar[a] += ria * f
-                for b in range(ni):
-                    mbar[a, b] += ria * mr[i, b]
-    return mbar, qbar
+    return qbar
+
+
+@njit(cache=True)
+def positions_and_velocities(sa, q_guess, z, zd, drive, drive_rate, lu, piv, lower, have_factor, tol, max_iter):
+    """The position and velocity problems at ``(z, zd, t)``: :func:`kinematics` without ``c``.
+
+    Returns ``status, position iterations, factorizations, q, qd, R``, the new
+    factorization ``lu, piv, lower`` at q and the last position residual ``res``.
+    """
+    status, it, factorizations, q, res = solve_position(sa, q_guess, z, drive, lu, piv, lower, have_factor,
+                                                         tol, max_iter)
+    new_lu, new_piv, new_lower = np.empty_like(lu), np.empty_like(piv), np.empty_like(lower)
+    if status != CONVERGED:
+        return status, it, factorizations, q, np.zeros(sa.n), np.zeros((sa.n, sa.iz.size)), \
+            new_lu, new_piv, new_lower, res
+    bad, r, qd = velocity_problem(sa, q, zd, drive_rate, new_lu, new_piv, new_lower)
+    if bad >= 0:
+        return SINGULAR, it, factorizations + 1, q, qd, r, new_lu, new_piv, new_lower, res
+    return CONVERGED, it, factorizations + 1, q, qd, r, new_lu, new_piv, new_lower, res
 
 
 @njit(cache=True)
@@ -209,17 +239,12 @@ def kinematics(sa, q_guess, z, zd, drive, drive_rate, drive_acc, lu, piv, lower,
     new factorization ``lu, piv, lower`` at q (status :data:`SINGULAR` for a singular
     ``Phi_d`` at q; then ``res`` is empty), and the last position residual ``res``.
     """
-    status, it, factorizations, q, res = solve_position(sa, q_guess, z, drive, lu, piv, lower, have_factor,
-                                                         tol, max_iter)
-    new_lu, new_piv, new_lower = np.empty_like(lu), np.empty_like(piv), np.empty_like(lower)
+    status, it, factorizations, q, qd, r, new_lu, new_piv, new_lower, res = positions_and_velocities(
+        sa, q_guess, z, zd, drive, drive_rate, lu, piv, lower, have_factor, tol, max_iter)
     if status != CONVERGED:
-        return status, it, factorizations, q, np.zeros(sa.n), np.zeros(sa.n), np.zeros((sa.n, sa.iz.size)), \
-            new_lu, new_piv, new_lower, res
-    bad, r, qd = velocity_problem(sa, q, zd, drive_rate, new_lu, new_piv, new_lower)
-    if bad >= 0:
-        return SINGULAR, it, factorizations + 1, q, qd, np.zeros(sa.n), r, new_lu, new_piv, new_lower, res
+        return status, it, factorizations, q, qd, np.zeros(sa.n), r, new_lu, new_piv, new_lower, res
     c = acceleration_offset(sa, q, qd, drive_acc, new_lu, new_piv, new_lower)
-    return CONVERGED, it, factorizations + 1, q, qd, c, r, new_lu, new_piv, new_lower, res
+    return CONVERGED, it, factorizations, q, qd, c, r, new_lu, new_piv, new_lower, res
 
 
 @njit(cache=True)
@@ -248,6 +273,7 @@ def jacobian_of_accelerations(sa, q, qd, c, r, lu, piv, lower, drive_rate, drive
     dz, dw = np.empty((ni, j1 - j0)), np.empty((ni, j1 - j0))
     if not ok:
         return mbar, dz, dw, False
+    low = cholesky_lower(mbar)[0]       # a w-column keeps R, so Mbar and its factor
     flu, fpiv, flower = np.empty_like(lu), np.empty_like(piv), np.empty_like(lower)
     zero = np.zeros(ni)
     for j in range(j0, j1):
@@ -264,8 +290,7 @@ def jacobian_of_accelerations(sa, q, qd, c, r, lu, piv, lower, drive_rate, drive
         e[j] = w[j] + eps
         q_v, qd_v = moved_velocity(sa, q, qd, r, e, zero)
         c_v = acceleration_offset(sa, q, qd_v, drive_acc, lu, piv, lower)
-        zdd, _, ok = accelerations_at(sa, r, c_v, q, qd_v, inputs)
-        if not ok:
-            return mbar, dz, dw, False
+        qbar = projected_forces(sa, r, c_v, applied_forces(sa, inputs, q, qd_v))
+        zdd = cholesky_factor_solve(low, np.ascontiguousarray(qbar).reshape(ni, 1)).ravel()
         dw[:, j - j0] = (zdd - zdd0) / eps
     return mbar, dz, dw, True

@@ -110,11 +110,8 @@ class CompiledMatrixR(MatrixR):
         the same instant are seen).
         """
         if t != self._time_key:
-            quad = self.system.quadratic
-            rows = self.arrays.driver_rows
-            self._drive_values = (np.ascontiguousarray(quad._drive(t, 0)[rows]),
-                                  np.ascontiguousarray(quad._drive(t, 1)[rows]),
-                                  np.ascontiguousarray(quad._drive(t, 2)[rows]))
+            values = self.system.quadratic.driver_values(t)    # in the order of arrays.driver_rows
+            self._drive_values = (values[0], values[1], values[2])
             self._time_key = t
         return (*self._drive_values, self.forces.inputs(t))
 
