@@ -98,6 +98,33 @@ def compiled_trapezoidal_step(
     return converged_step_result(k, t, out, tangent, refreshed, total, counts_total)
 
 
+def first_try_model_step(kinematics: CompiledMatrixR, t: float, dt: float, state: tuple, z: np.ndarray,
+                         zd: np.ndarray, dw: np.ndarray, dw_step: np.ndarray | None, tangent: TangentBlocks,
+                         last: tuple, acceleration_tol: float, max_iter: int, first_theta: float) -> tuple | None:
+    """The model's step from ``t - dt`` (no Kalman terms, ``w = zd``) as
+    :func:`compiled_trapezoidal_step` makes its first try with ``tangent``: the step kernel's
+    raw output where that try converged, else None.
+
+    ``state``: the start's ``(q, qd, c, R)``; ``last``: the kinematics' last factorization as
+    ``(lu, piv, lower, have)``. Nothing is recorded (no counters, no factorization kept): on
+    None the caller makes the step with :func:`compiled_trapezoidal_step` from the same
+    start, which tries again identically, retries with a refreshed tangent and raises the
+    step's errors.
+    """
+    k = kinematics
+    ni = z.size
+    drive, rate, acc, inputs = k._inputs_at(t)
+    q, qd, c, r = state
+    none = k._no_factor
+    k1, k2, c1, c2, d0 = _no_kalman_arguments(ni)
+    out = step_kernel(
+        k.compiled, float(t), float(dt), drive, rate, acc, inputs, q, qd, c, r, _f(z), _f(zd), _f(zd), _f(dw),
+        np.zeros(ni) if dw_step is None else _f(dw_step), k1, k2, c1, c2, False, d0, _m(tangent.rkr, ni, ni),
+        _m(tangent.rcr, ni, ni), False, q, qd, r, none.lu, none.piv, none.lower, *last,
+        float(acceleration_tol), int(max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter, float(first_theta))
+    return out if out[0] == CONVERGED else None
+
+
 def record_kernel_attempt(k: CompiledMatrixR, out: tuple) -> None:
     """The kinematics' bookkeeping of one :func:`step_kernel` call: its last factorization
     and its counters (position solves and iterations, factorizations)."""
@@ -151,6 +178,11 @@ def _f(x) -> np.ndarray:
 
 def _m(x, rows: int, cols: int) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(x, dtype=float).reshape(rows, cols))
+
+
+def first_try_function(kinematics: MatrixR) -> Callable[..., tuple | None] | None:
+    """:func:`first_try_model_step` for compiled kinematics, None for the reference path."""
+    return first_try_model_step if isinstance(kinematics, CompiledMatrixR) else None
 
 
 def step_function(kinematics: MatrixR) -> Callable[..., StepResult]:

@@ -27,16 +27,48 @@ this class keeps the state between steps and the counters.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from observer.compiled_trapezoidal import step_function
+from observer.compiled_trapezoidal import converged_step_result, first_try_function, step_function
+from observer.natural.compiled.kinematics import BlockFactor
 from observer.natural.matrix_r import KinematicState, MatrixR
 from observer.trapezoidal import (  # noqa: F401  (re-exported: the integrator's vocabulary)
     DEFAULT_ACCELERATION_TOL, ROUNDOFF, Correction, NewtonError, StepResult, StepStart, TangentBlocks,
     extrapolated_dw_step, first_contraction, newton, position_tolerance, predict_positions, trapezoidal_step,
 )
+
+
+@dataclass(frozen=True)
+class StepRecords:
+    """Where each of a run of steps arrived: ``t`` (k,), ``z, zd, zdd`` (k, n_i), ``q, qd, c``
+    (k, n) and ``r`` (k, n, n_i); :meth:`state` gives step i's kinematics (without its
+    factorization)."""
+
+    t: np.ndarray
+    z: np.ndarray
+    zd: np.ndarray
+    zdd: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    c: np.ndarray
+    r: np.ndarray
+
+    @classmethod
+    def empty(cls, steps: int, n: int, ni: int) -> StepRecords:
+        return cls(np.empty(steps), np.empty((steps, ni)), np.empty((steps, ni)), np.empty((steps, ni)),
+                   np.empty((steps, n)), np.empty((steps, n)), np.empty((steps, n)), np.empty((steps, n, ni)))
+
+    def put(self, i: int, t: float, q: np.ndarray, qd: np.ndarray, c: np.ndarray, r: np.ndarray, z: np.ndarray,
+            zd: np.ndarray, zdd: np.ndarray) -> None:
+        self.t[i] = t
+        self.q[i], self.qd[i], self.c[i], self.r[i] = q, qd, c, r
+        self.z[i], self.zd[i], self.zdd[i] = z, zd, zdd
+
+    def state(self, i: int) -> KinematicState:
+        return KinematicState(float(self.t[i]), self.q[i], self.qd[i], self.c[i], self.r[i], 0)
 
 
 @dataclass
@@ -121,7 +153,10 @@ class TrapezoidalIntegrator:
     # -------------------------------------------------------------------------------
     def step(self) -> None:
         """Advance one step; raises :class:`NewtonError` with the time and step if it fails."""
-        result = self._step_impl(self.t + self.dt)
+        self._commit(self._step_impl(self.t + self.dt))
+
+    def _commit(self, result: StepResult) -> None:
+        """The step's result becomes the state; the counters take its work."""
         self.counters["steps"] += 1
         self.counters["newton_iterations"] += result.iterations
         self.counters["residual_evaluations"] += result.residual_evaluations
@@ -131,6 +166,80 @@ class TrapezoidalIntegrator:
             self._newton_rate = result.newton_rate
         self._zdd_previous = self.zdd
         self.t, self.z, self.zd, self.zdd, self.state = result.t, result.z, result.zd, result.dw, result.state
+
+    def advance(self, steps: int, set_inputs: Callable[[int, float], None] | None = None) -> StepRecords:
+        """Make ``steps`` steps, each after ``set_inputs(k, t)`` (step number k, 1 at the first
+        step from ``t0``, and its new instant t: the system's time inputs there), and return
+        where each arrived.
+
+        The same steps as as many calls of :meth:`step`, to the last bit, with the same
+        counters. On compiled kinematics, a step whose first try converges goes from one step
+        kernel call to the next (:func:`~observer.compiled_trapezoidal.first_try_model_step`):
+        its kinematic state and factorizations become objects only where a step of
+        :meth:`step` follows, and at the end. Any other step (a retry, an error), and every
+        step on the reference path, is :meth:`step` itself.
+        """
+        if steps < 0:
+            raise ValueError(f"steps = {steps!r} must not be negative")
+        k = self.kinematics
+        records = StepRecords.empty(steps, self.state.q.size, self.z.size)
+        first_try = first_try_function(k)
+        pending = None     # the last first try's kernel output while self.state and k's factor wait
+        for i in range(steps):
+            t_new = self.t + self.dt
+            if set_inputs is not None:
+                set_inputs(self.counters["steps"] + 1, t_new)
+            out = None
+            if first_try is not None and self._stiffness is not None:
+                s = pending[6:10] if pending is not None else (self.state.q, self.state.qd, self.state.c,
+                                                              self.state.r)
+                last = self._last_factor_arrays(pending)
+                out = first_try(k, t_new, self.dt, s, self.z, self.zd, self.zdd,
+                                extrapolated_dw_step(self.zdd, self._zdd_previous), self._stiffness, last,
+                                self.acceleration_tol, self.max_iter, first_contraction(self._newton_rate))
+            if out is None:
+                self._settle(pending)
+                pending = None
+                self.step()
+                s = self.state
+                records.put(i, self.t, s.q, s.qd, s.c, s.r, self.z, self.zd, self.zdd)
+                continue
+            counts, observed = out[1], out[15]
+            self.counters["steps"] += 1
+            self.counters["newton_iterations"] += int(counts[5])
+            self.counters["residual_evaluations"] += int(counts[0])
+            self.counters["tangent_factorizations"] += int(counts[1])
+            for key, j in (("position_solves", 2), ("position_iterations", 3), ("factorizations", 4)):
+                k.counters[key] += int(counts[j])
+            if observed >= 0.0:
+                self._newton_rate = float(observed)
+            self._zdd_previous = self.zdd
+            self.t, self.z, self.zd, self.zdd = t_new, out[2], out[3], out[5]
+            pending = out
+            records.put(i, t_new, out[6], out[7], out[8], out[9], out[2], out[3], out[5])
+        self._settle(pending)
+        return records
+
+    def _last_factor_arrays(self, pending: tuple | None) -> tuple:
+        """The kinematics' last factorization as ``(lu, piv, lower, have)``: the pending first
+        try's, else the one the kinematics hold."""
+        if pending is not None and pending[13]:
+            return pending[10], pending[11], pending[12], True
+        k = self.kinematics
+        have = isinstance(k._last_factor, BlockFactor)
+        last = k._last_factor if have else k._no_factor
+        return last.lu, last.piv, last.lower, have
+
+    def _settle(self, pending: tuple | None) -> None:
+        """The state and the kinematics' factorization of the pending first try as objects
+        (what :func:`~observer.compiled_trapezoidal.converged_step_result` and
+        :func:`~observer.compiled_trapezoidal.record_kernel_attempt` make of a step)."""
+        if pending is None:
+            return
+        k = self.kinematics
+        if pending[13]:
+            k._last_factor = BlockFactor(k.compiled, pending[10], pending[11], pending[12])
+        self.state = converged_step_result(k, self.t, pending, self._stiffness, False, 0, pending[1]).state
 
     def _step_impl(self, t_new: float) -> StepResult:
         start = StepStart(self.t, self.state, self.z, self.zd, self.zd, self.zdd,

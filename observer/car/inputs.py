@@ -148,7 +148,7 @@ class InputConditioner:
 
     def sample(self) -> InputSample:
         """The inputs at the current time."""
-        omega = 2.0 * np.pi * self.cutoff_hz
+        omega = 2.0 * math.pi * self.cutoff_hz
         acc = omega**2 * (self._held_rack - self._s) - 2.0 * omega * self._v
         return InputSample(self._t, self._s, self._v, acc, self._held_torque)
 
@@ -160,18 +160,18 @@ class InputConditioner:
         if h > 0.0:
             self._advance(h)
         self._t = float(t)
-        if rack_m is not None and np.isfinite(rack_m):
+        if rack_m is not None and math.isfinite(rack_m):
             self._held_rack = float(rack_m)
-        if rear_torque_N_m is not None and np.isfinite(rear_torque_N_m):
+        if rear_torque_N_m is not None and math.isfinite(rear_torque_N_m):
             self._held_torque = float(rear_torque_N_m)
         return self.sample()
 
     def _advance(self, h: float) -> None:
         """Exact solution of the tracking filter over ``h`` with the held sample ``u``:
         ``e = s_f - u``, ``e(h) = (e0 + (v0 + omega e0) h) exp(-omega h)``."""
-        omega = 2.0 * np.pi * self.cutoff_hz
+        omega = 2.0 * math.pi * self.cutoff_hz
         e0, v0 = self._s - self._held_rack, self._v
-        decay = np.exp(-omega * h)
+        decay = math.exp(-omega * h)
         b = v0 + omega * e0
         self._s = self._held_rack + (e0 + b * h) * decay
         self._v = (b - omega * (e0 + b * h)) * decay

@@ -25,6 +25,10 @@ from vehicle.measurements import cardan_angles
 from vehicle.parameters import VehicleParameters
 from vehicle.run import SimulationError, VehicleRun
 
+#: steps the model run makes between two recordings (their states: about 2.7 MB)
+MODEL_BLOCK_STEPS = 250
+
+
 def model_static_state(car: CarModel, z_guess: np.ndarray | None = None) -> np.ndarray:
     """Independent coordinates of the car at rest on flat ground."""
     q0 = car.system.coordinates.initial_vector()
@@ -137,13 +141,18 @@ def simulate_model(
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         rec = _Recorder(car, steps)
         rec.record(integ.state, integ.z, integ.zdd)
+
+        def set_inputs(k: int, t: float) -> None:
+            car.inputs.set(maneuver_inputs(maneuver, k * dt))     # step k at k dt, t its sum of steps
+
         try:
-            for k in range(1, steps + 1):
+            # the steps in blocks, each block recorded after it (untimed)
+            for first in range(1, steps + 1, MODEL_BLOCK_STEPS):
                 cpu0, wall0 = time.process_time(), time.perf_counter()
-                car.inputs.set(maneuver_inputs(maneuver, k * dt))
-                integ.step()
+                block = integ.advance(min(MODEL_BLOCK_STEPS, steps + 1 - first), set_inputs)
                 cpu, wall = cpu + time.process_time() - cpu0, wall + time.perf_counter() - wall0
-                rec.record(integ.state, integ.z, integ.zdd)
+                for i in range(block.t.size):
+                    rec.record(block.state(i), block.z[i], block.zdd[i])
         except (NewtonError, PositionProblemError, np.linalg.LinAlgError, InputError) as exc:
             raise SimulationError(f"in-house model failed: {exc}") from exc
     return rec.run(maneuver, dt, cpu, wall, integ.counters["newton_iterations"],

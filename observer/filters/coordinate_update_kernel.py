@@ -57,8 +57,9 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     Returns
     -------
     status, (position iterations, factorizations) of the prediction's kinematics, the
-    prediction's factorization ``(lu, piv, lower)``, the innovation ``(present, nu, s,
-    standardized, accepted, nis)``, ``used``, ``p_new``, ``scale`` and the step kernel's output.
+    innovation ``(present, nu, s, standardized, accepted, nis)``, ``used``, ``p_new``,
+    ``scale`` and the step kernel's output (whose last factorization is the prediction's
+    where no trial point after the first solved its kinematics).
     """
     ni = z_s.size
     yes, no = _flags(ni)
@@ -86,7 +87,7 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     innovation = (present, nu, s, standardized, accepted, nis)
     no_step = step_kernel_empty(ni)
     if status != kk.CONVERGED or not ok or used.size == 0:
-        return GENERAL_PATH, prior_counts, (lu_p, piv_p, lower_p), innovation, used, p_new, scale, no_step
+        return GENERAL_PATH, prior_counts, innovation, used, p_new, scale, no_step
     # ---- the step with the Kalman terms of the used channels
     k1, k2 = np.ascontiguousarray(gain[:ni]), np.ascontiguousarray(gain[ni:2 * ni])
     c1u = np.empty((used.size, ni))
@@ -99,7 +100,7 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
                       lu_p, piv_p, lower_p, yes,
                       acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta)
     code = DONE if out[0] == CONVERGED else GENERAL_PATH
-    return code, prior_counts, (lu_p, piv_p, lower_p), innovation, used, p_new, scale, out
+    return code, prior_counts, innovation, used, p_new, scale, out
 
 
 @njit(cache=True)

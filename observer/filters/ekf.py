@@ -657,7 +657,7 @@ class EKFObserver:
         y = np.concatenate([np.asarray(v, dtype=float) for v in sample.values()])
         bound = self.gate.sigmas if self.gate.enabled else np.inf
         c = np.ascontiguousarray
-        status, prior_counts, prior_factor, innovation_arrays, used, p_new, scale, out = coordinate_update(
+        status, prior_counts, innovation_arrays, used, p_new, scale, out = coordinate_update(
             *self._kernel_start(t), index, y, r_d, c(self.p), c(blocks.transition.f), c(blocks.transition.q_d),
             c(blocks.rkr), c(blocks.rcr), bound, self.max_gain_step, self.max_correction_rate,
             self.max_correction_acceleration, self.max_velocity_coupling, *self._kernel_newton())
@@ -667,8 +667,7 @@ class EKFObserver:
         k.counters["position_solves"] += 1
         k.counters["position_iterations"] += int(prior_counts[0])
         k.counters["factorizations"] += int(prior_counts[1])
-        k._last_factor = BlockFactor(k.compiled, *prior_factor)
-        record_kernel_attempt(k, out)
+        record_kernel_attempt(k, out)      # the kinematics' last factorization: the prediction's or a later trial's
         step = converged_step_result(k, t, out, blocks, False, int(out[1][5]), out[1])
         self.counters["residual_evaluations"] += step.residual_evaluations
         present, nu, s_cov, standardized, accepted, nis = innovation_arrays
