@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
@@ -98,9 +99,35 @@ def compiled_trapezoidal_step(
     return converged_step_result(k, t, out, tangent, refreshed, total, counts_total)
 
 
+class KernelStep(NamedTuple):
+    """:func:`~observer.natural.compiled.step_kernel.step_kernel`'s output by name: the status,
+    the counts (residuals, tangent LUs, position solves and iterations, Phi_d LUs, Newton
+    iterations), the step's ``z, zd, w, dw`` and kinematics ``q, qd, c, R``, the kinematics'
+    last factorization (``last_*``, if ``has_last``), the state's factorization packed in
+    ``extra`` and the contraction Newton observed (-1: none)."""
+
+    status: int
+    counts: np.ndarray
+    z: np.ndarray
+    zd: np.ndarray
+    w: np.ndarray
+    dw: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    c: np.ndarray
+    r: np.ndarray
+    last_lu: np.ndarray
+    last_piv: np.ndarray
+    last_lower: np.ndarray
+    has_last: bool
+    extra: np.ndarray
+    observed: float
+
+
 def first_try_model_step(kinematics: CompiledMatrixR, t: float, dt: float, state: tuple, z: np.ndarray,
                          zd: np.ndarray, dw: np.ndarray, dw_step: np.ndarray | None, tangent: TangentBlocks,
-                         last: tuple, acceleration_tol: float, max_iter: int, first_theta: float) -> tuple | None:
+                         last: tuple, acceleration_tol: float, max_iter: int, first_theta: float
+                         ) -> KernelStep | None:
     """The model's step from ``t - dt`` (no Kalman terms, ``w = zd``) as
     :func:`compiled_trapezoidal_step` makes its first try with ``tangent``: the step kernel's
     raw output where that try converged, else None.
@@ -122,7 +149,7 @@ def first_try_model_step(kinematics: CompiledMatrixR, t: float, dt: float, state
         np.zeros(ni) if dw_step is None else _f(dw_step), k1, k2, c1, c2, False, d0, _m(tangent.rkr, ni, ni),
         _m(tangent.rcr, ni, ni), False, q, qd, r, none.lu, none.piv, none.lower, *last,
         float(acceleration_tol), int(max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter, float(first_theta))
-    return out if out[0] == CONVERGED else None
+    return KernelStep(*out) if out[0] == CONVERGED else None
 
 
 def record_kernel_attempt(k: CompiledMatrixR, out: tuple) -> None:
@@ -180,7 +207,7 @@ def _m(x, rows: int, cols: int) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(x, dtype=float).reshape(rows, cols))
 
 
-def first_try_function(kinematics: MatrixR) -> Callable[..., tuple | None] | None:
+def first_try_function(kinematics: MatrixR) -> Callable[..., KernelStep | None] | None:
     """:func:`first_try_model_step` for compiled kinematics, None for the reference path."""
     return first_try_model_step if isinstance(kinematics, CompiledMatrixR) else None
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from observer.compiled_trapezoidal import converged_step_result, first_try_function, step_function
+from observer.compiled_trapezoidal import KernelStep, converged_step_result, first_try_function, step_function
 from observer.natural.compiled.kinematics import BlockFactor
 from observer.natural.matrix_r import KinematicState, MatrixR
 from observer.trapezoidal import (  # noqa: F401  (re-exported: the integrator's vocabulary)
@@ -177,69 +177,74 @@ class TrapezoidalIntegrator:
         kernel call to the next (:func:`~observer.compiled_trapezoidal.first_try_model_step`):
         its kinematic state and factorizations become objects only where a step of
         :meth:`step` follows, and at the end. Any other step (a retry, an error), and every
-        step on the reference path, is :meth:`step` itself.
+        step on the reference path, is :meth:`step` itself. Where a step (or ``set_inputs``)
+        raises, the integrator is left at the last step made, as :meth:`step` leaves it.
         """
         if steps < 0:
             raise ValueError(f"steps = {steps!r} must not be negative")
-        k = self.kinematics
         records = StepRecords.empty(steps, self.state.q.size, self.z.size)
-        first_try = first_try_function(k)
-        pending = None     # the last first try's kernel output while self.state and k's factor wait
-        for i in range(steps):
-            t_new = self.t + self.dt
-            if set_inputs is not None:
-                set_inputs(self.counters["steps"] + 1, t_new)
-            out = None
-            if first_try is not None and self._stiffness is not None:
-                s = pending[6:10] if pending is not None else (self.state.q, self.state.qd, self.state.c,
-                                                              self.state.r)
-                last = self._last_factor_arrays(pending)
-                out = first_try(k, t_new, self.dt, s, self.z, self.zd, self.zdd,
-                                extrapolated_dw_step(self.zdd, self._zdd_previous), self._stiffness, last,
-                                self.acceleration_tol, self.max_iter, first_contraction(self._newton_rate))
-            if out is None:
-                self._settle(pending)
-                pending = None
-                self.step()
-                s = self.state
-                records.put(i, self.t, s.q, s.qd, s.c, s.r, self.z, self.zd, self.zdd)
-                continue
-            counts, observed = out[1], out[15]
-            self.counters["steps"] += 1
-            self.counters["newton_iterations"] += int(counts[5])
-            self.counters["residual_evaluations"] += int(counts[0])
-            self.counters["tangent_factorizations"] += int(counts[1])
-            for key, j in (("position_solves", 2), ("position_iterations", 3), ("factorizations", 4)):
-                k.counters[key] += int(counts[j])
-            if observed >= 0.0:
-                self._newton_rate = float(observed)
-            self._zdd_previous = self.zdd
-            self.t, self.z, self.zd, self.zdd = t_new, out[2], out[3], out[5]
-            pending = out
-            records.put(i, t_new, out[6], out[7], out[8], out[9], out[2], out[3], out[5])
-        self._settle(pending)
+        first_try = first_try_function(self.kinematics)
+        pending = None     # the last first try, while self.state and the kinematics' factorization wait
+        try:
+            for i in range(steps):
+                t_new = self.t + self.dt
+                if set_inputs is not None:
+                    set_inputs(self.counters["steps"] + 1, t_new)
+                out = None
+                if first_try is not None and self._stiffness is not None:
+                    s = self.state if pending is None else pending
+                    out = first_try(self.kinematics, t_new, self.dt, (s.q, s.qd, s.c, s.r), self.z, self.zd, self.zdd,
+                                    extrapolated_dw_step(self.zdd, self._zdd_previous), self._stiffness,
+                                    self._last_factor_arrays(pending), self.acceleration_tol, self.max_iter,
+                                    first_contraction(self._newton_rate))
+                if out is None:
+                    self._settle(pending)
+                    pending = None
+                    self.step()
+                    s = self.state
+                    records.put(i, self.t, s.q, s.qd, s.c, s.r, self.z, self.zd, self.zdd)
+                else:
+                    self._commit_first_try(t_new, out)
+                    pending = out
+                    records.put(i, t_new, out.q, out.qd, out.c, out.r, out.z, out.zd, out.dw)
+        finally:
+            self._settle(pending)
         return records
 
-    def _last_factor_arrays(self, pending: tuple | None) -> tuple:
+    def _commit_first_try(self, t_new: float, out: KernelStep) -> None:
+        """:meth:`_commit` of a converged first try, without its result objects (the state waits)."""
+        counts, k = out.counts, self.kinematics
+        self.counters["steps"] += 1
+        self.counters["newton_iterations"] += int(counts[5])
+        self.counters["residual_evaluations"] += int(counts[0])
+        self.counters["tangent_factorizations"] += int(counts[1])
+        for key, j in (("position_solves", 2), ("position_iterations", 3), ("factorizations", 4)):
+            k.counters[key] += int(counts[j])
+        if out.observed >= 0.0:
+            self._newton_rate = float(out.observed)
+        self._zdd_previous = self.zdd
+        self.t, self.z, self.zd, self.zdd = t_new, out.z, out.zd, out.dw
+
+    def _last_factor_arrays(self, pending: KernelStep | None) -> tuple:
         """The kinematics' last factorization as ``(lu, piv, lower, have)``: the pending first
         try's, else the one the kinematics hold."""
-        if pending is not None and pending[13]:
-            return pending[10], pending[11], pending[12], True
+        if pending is not None and pending.has_last:
+            return pending.last_lu, pending.last_piv, pending.last_lower, True
         k = self.kinematics
         have = isinstance(k._last_factor, BlockFactor)
         last = k._last_factor if have else k._no_factor
         return last.lu, last.piv, last.lower, have
 
-    def _settle(self, pending: tuple | None) -> None:
+    def _settle(self, pending: KernelStep | None) -> None:
         """The state and the kinematics' factorization of the pending first try as objects
-        (what :func:`~observer.compiled_trapezoidal.converged_step_result` and
-        :func:`~observer.compiled_trapezoidal.record_kernel_attempt` make of a step)."""
+        (what :func:`~observer.compiled_trapezoidal.record_kernel_attempt` and
+        :func:`~observer.compiled_trapezoidal.converged_step_result` make of a step)."""
         if pending is None:
             return
         k = self.kinematics
-        if pending[13]:
-            k._last_factor = BlockFactor(k.compiled, pending[10], pending[11], pending[12])
-        self.state = converged_step_result(k, self.t, pending, self._stiffness, False, 0, pending[1]).state
+        if pending.has_last:
+            k._last_factor = BlockFactor(k.compiled, pending.last_lu, pending.last_piv, pending.last_lower)
+        self.state = converged_step_result(k, self.t, pending, self._stiffness, False, 0, pending.counts).state
 
     def _step_impl(self, t_new: float) -> StepResult:
         start = StepStart(self.t, self.state, self.z, self.zd, self.zd, self.zdd,

@@ -99,6 +99,22 @@ def test_a_stall_inside_advance_is_steps_retry():
     _assert_same(a, b)
 
 
+def test_an_error_inside_advance_leaves_the_last_step_made():
+    (_, a, set_a), (_, b, set_b) = _integrator(True), _integrator(True)
+    _step_by_step(a, set_a, 7)
+
+    def failing(k: int, t: float) -> None:
+        if k == 8:
+            raise RuntimeError(f"no inputs for step {k}")
+        set_b(k, t)
+
+    with pytest.raises(RuntimeError, match="step 8"):
+        b.advance(20, failing)
+    _assert_same(a, b)
+    assert b.state.t == b.t
+    np.testing.assert_array_equal(b.state.q[b.kinematics.iz], b.z)
+
+
 def test_advance_counts_and_bad_counts():
     _, integ, set_inputs = _integrator(True)
     records = integ.advance(0, set_inputs)
