@@ -69,8 +69,8 @@ def lu_solve(lu, piv, b):
 
 @njit(cache=True)
 def lu_solve_matrix(lu, piv, b):
-    """``A^{-1} B`` for the columns of B (row by row, so that the inner loops run along B's
-    rows; each entry sees the operations of :func:`lu_solve` in the same order)."""
+    """``A^{-1} B`` for the columns of B (each entry sees the operations of :func:`lu_solve`
+    in the same order)."""
     n, ncol = lu.shape[0], b.shape[1]
     x = b.copy()
     for k in range(n):
@@ -80,20 +80,29 @@ def lu_solve_matrix(lu, piv, b):
                 tmp = x[k, col]
                 x[k, col] = x[p, col]
                 x[p, col] = tmp
-    for i in range(n):
-        for j in range(i):
-            f = lu[i, j]
-            for col in range(ncol):
-                x[i, col] -= f * x[j, col]
-    for i in range(n - 1, -1, -1):
-        for j in range(i + 1, n):
-            f = lu[i, j]
-            for col in range(ncol):
-                x[i, col] -= f * x[j, col]
-        d = lu[i, i]
-        for col in range(ncol):
-            x[i, col] /= d
+    substitute_rows(lu, x, True, False, True)      # L, unit diagonal
+    substitute_rows(lu, x, False, False, False)    # U
     return x
+
+
+@njit(cache=True)
+def substitute_rows(t, x, forward, transposed, unit):
+    """``x <- T^{-1} x`` in place for triangular T, row by row (the inner loops run along the
+    rows of x, so that they vectorize): ``forward`` for a lower T (else upper), T read as its
+    transpose if ``transposed`` (an upper ``L^T`` from a lower L), and a unit diagonal if
+    ``unit``. Each entry sees ``x_i - sum_j T_ij x_j`` in the order of j, then the division."""
+    n, ncol = t.shape[0], x.shape[1]
+    for step in range(n):
+        i = step if forward else n - 1 - step
+        j0, j1 = (0, i) if forward else (i + 1, n)
+        for j in range(j0, j1):
+            f = t[j, i] if transposed else t[i, j]
+            for col in range(ncol):
+                x[i, col] -= f * x[j, col]
+        if not unit:
+            d = t[i, i]
+            for col in range(ncol):
+                x[i, col] /= d
 
 
 @njit(cache=True)
@@ -140,31 +149,15 @@ def cholesky_solve_matrix(a, b):
 def cholesky_factor_solve(low, b):
     """``A^{-1} B`` from the lower Cholesky factor L of A: ``L^{-1}``, then ``L^{-T}``."""
     x = lower_solve(low, b)
-    n, ncol = low.shape[0], b.shape[1]
-    for i in range(n - 1, -1, -1):       # L^T x = y, row by row
-        for k in range(i + 1, n):
-            f = low[k, i]
-            for col in range(ncol):
-                x[i, col] -= f * x[k, col]
-        d = low[i, i]
-        for col in range(ncol):
-            x[i, col] /= d
+    substitute_rows(low, x, False, True, False)
     return x
 
 
 @njit(cache=True)
 def lower_solve(low, b):
-    """``L^{-1} B`` for lower triangular L (row by row, the inner loops along B's rows)."""
+    """``L^{-1} B`` for lower triangular L."""
     x = b.copy()
-    n, ncol = low.shape[0], b.shape[1]
-    for i in range(n):
-        for k in range(i):
-            f = low[i, k]
-            for col in range(ncol):
-                x[i, col] -= f * x[k, col]
-        d = low[i, i]
-        for col in range(ncol):
-            x[i, col] /= d
+    substitute_rows(low, x, True, False, False)
     return x
 
 

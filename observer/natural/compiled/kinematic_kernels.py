@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from observer.natural.compiled.dense_kernels import cholesky_factor_solve, cholesky_lower, cholesky_solve
+from observer.natural.compiled.dense_kernels import cholesky_factor_solve, cholesky_lower, cholesky_solve, matmul
 from observer.natural.compiled.force_kernels import applied_forces
 from observer.natural.compiled.constraint_kernels import (
     acceleration_term, factor_blocks, phi, phi_q, seed_angles, solve_blocks, solve_blocks_vector,
@@ -184,15 +184,7 @@ def mass_times_matrix(sa, x):
 @njit(cache=True)
 def project(sa, r, c, qforce):
     """Eq. (6): ``Mbar = R^T M R`` and ``Qbar = R^T (Q - M c)``."""
-    mr = mass_times_matrix(sa, r)
-    n, ni = r.shape
-    mbar = np.zeros((ni, ni))
-    for i in range(n):
-        for a in range(ni):
-            ria = r[i, a]
-            if ria != 0.0:
-                for b in range(ni):
-                    mbar[a, b] += ria * mr[i, b]
+    mbar = matmul(np.ascontiguousarray(r.T), mass_times_matrix(sa, r))    # the zeros of R skipped
     return mbar, projected_forces(sa, r, c, qforce)
 
 
