@@ -8,6 +8,10 @@ prediction, the Kalman terms, every trial point's kinematics and projection, the
 factorizations and the last move of the kinematics to the converged z run inside
 :func:`observer.natural.compiled.step_kernel.step_kernel`. Only the refresh of the tangent's force part (a stall, rare) and the
 errors go back to Python. Tests hold it equal to the reference step.
+
+:func:`first_try_model_step` is its first try alone, for a run of model steps
+(:meth:`observer.integrator.TrapezoidalIntegrator.advance`): the kernel's output by name
+(:class:`KernelStep`), or None where that try did not converge.
 """
 
 from __future__ import annotations
@@ -123,6 +127,19 @@ class KernelStep(NamedTuple):
     extra: np.ndarray
     observed: float
 
+    @property
+    def iterations(self) -> int:
+        return int(self.counts[5])
+
+    @property
+    def residual_evaluations(self) -> int:
+        return int(self.counts[0])
+
+    @property
+    def factorizations(self) -> int:
+        """Of the tangent."""
+        return int(self.counts[1])
+
 
 def first_try_model_step(kinematics: CompiledMatrixR, t: float, dt: float, state: tuple, z: np.ndarray,
                          zd: np.ndarray, dw: np.ndarray, dw_step: np.ndarray | None, tangent: TangentBlocks,
@@ -130,7 +147,7 @@ def first_try_model_step(kinematics: CompiledMatrixR, t: float, dt: float, state
                          ) -> KernelStep | None:
     """The model's step from ``t - dt`` (no Kalman terms, ``w = zd``) as
     :func:`compiled_trapezoidal_step` makes its first try with ``tangent``: the step kernel's
-    raw output where that try converged, else None.
+    output where that try converged, else None.
 
     ``state``: the start's ``(q, qd, c, R)``; ``last``: the kinematics' last factorization as
     ``(lu, piv, lower, have)``. Nothing is recorded (no counters, no factorization kept): on
@@ -152,12 +169,38 @@ def first_try_model_step(kinematics: CompiledMatrixR, t: float, dt: float, state
     return KernelStep(*out) if out[0] == CONVERGED else None
 
 
+def last_factor_arrays(kinematics: CompiledMatrixR, pending: KernelStep | None) -> tuple:
+    """The kinematics' last factorization as ``(lu, piv, lower, have)``: that of the step
+    ``pending`` (not yet recorded) if it made one, else the one the kinematics hold."""
+    if pending is not None and pending.has_last:
+        return pending.last_lu, pending.last_piv, pending.last_lower, True
+    have = isinstance(kinematics._last_factor, BlockFactor)
+    last = kinematics._last_factor if have else kinematics._no_factor
+    return last.lu, last.piv, last.lower, have
+
+
+def settled_state(kinematics: CompiledMatrixR, t: float, out: KernelStep) -> KinematicState:
+    """A converged first try's kinematic state, its factorization kept by the kinematics as
+    their last (what :func:`record_kernel_attempt` and :func:`converged_step_result` make of
+    a step, without the counters)."""
+    if out.has_last:
+        kinematics._last_factor = BlockFactor(kinematics.compiled, out.last_lu, out.last_piv, out.last_lower)
+    return _kernel_state(kinematics, t, out)
+
+
 def record_kernel_attempt(k: CompiledMatrixR, out: tuple) -> None:
     """The kinematics' bookkeeping of one :func:`step_kernel` call: its last factorization
     and its counters (position solves and iterations, factorizations)."""
-    counts, l_lu, l_piv, l_lower, has_last = out[1], out[10], out[11], out[12], out[13]
+    l_lu, l_piv, l_lower, has_last = out[10], out[11], out[12], out[13]
     if has_last:
         k._last_factor = BlockFactor(k.compiled, l_lu, l_piv, l_lower)
+    count_kinematics(k, out)
+
+
+def count_kinematics(k: CompiledMatrixR, out: tuple) -> None:
+    """The kinematics' counters take a :func:`step_kernel` call's position solves and
+    iterations and its factorizations of ``Phi_d``."""
+    counts = out[1]
     k.counters["position_solves"] += int(counts[2])
     k.counters["position_iterations"] += int(counts[3])
     k.counters["factorizations"] += int(counts[4])
@@ -167,12 +210,18 @@ def converged_step_result(k: CompiledMatrixR, t: float, out: tuple, tangent: Tan
                           total: int, counts_total: np.ndarray) -> StepResult:
     """The :class:`StepResult` of a converged :func:`step_kernel` call (``total`` Newton
     iterations and ``counts_total`` over the attempts of the step)."""
-    _, _, z, zd, w, dw, q, qd, c, r, _, _, _, _, extra, observed = out
+    _, _, z, zd, w, dw, _, _, _, _, _, _, _, _, _, observed = out
+    return StepResult(t, _kernel_state(k, t, out), z, zd, w, dw, total, int(counts_total[0]), int(counts_total[1]),
+                      tangent, refreshed, None if observed < 0.0 else float(observed))
+
+
+def _kernel_state(k: CompiledMatrixR, t: float, out: tuple) -> KinematicState:
+    """The kinematic state a converged :func:`step_kernel` call arrived at, with the
+    factorization of ``Phi_d`` there (packed in the output's ``extra``)."""
+    q, qd, c, r, extra = out[6], out[7], out[8], out[9], out[14]
     nlu, npiv = k.arrays.block_data[-1], k.arrays.id.size
     factor = BlockFactor(k.compiled, extra[:nlu], extra[nlu:nlu + npiv].astype(np.int64), extra[nlu + npiv:])
-    state = KinematicState(t, q, qd, c, r, 0, factor)
-    return StepResult(t, state, z, zd, w, dw, total, int(counts_total[0]), int(counts_total[1]), tangent, refreshed,
-                      None if observed < 0.0 else float(observed))
+    return KinematicState(t, q, qd, c, r, 0, factor)
 
 
 def _trial_state(k: CompiledMatrixR, start: StepStart, t: float, dt: float, correction: Correction,

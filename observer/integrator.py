@@ -32,8 +32,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from observer.compiled_trapezoidal import KernelStep, converged_step_result, first_try_function, step_function
-from observer.natural.compiled.kinematics import BlockFactor
+from observer.compiled_trapezoidal import (
+    KernelStep, count_kinematics, first_try_function, last_factor_arrays, settled_state, step_function,
+)
 from observer.natural.matrix_r import KinematicState, MatrixR
 from observer.trapezoidal import (  # noqa: F401  (re-exported: the integrator's vocabulary)
     DEFAULT_ACCELERATION_TOL, ROUNDOFF, Correction, NewtonError, StepResult, StepStart, TangentBlocks,
@@ -195,7 +196,7 @@ class TrapezoidalIntegrator:
                     s = self.state if pending is None else pending
                     out = first_try(self.kinematics, t_new, self.dt, (s.q, s.qd, s.c, s.r), self.z, self.zd, self.zdd,
                                     extrapolated_dw_step(self.zdd, self._zdd_previous), self._stiffness,
-                                    self._last_factor_arrays(pending), self.acceleration_tol, self.max_iter,
+                                    last_factor_arrays(self.kinematics, pending), self.acceleration_tol, self.max_iter,
                                     first_contraction(self._newton_rate))
                 if out is None:
                     self._settle(pending)
@@ -213,38 +214,20 @@ class TrapezoidalIntegrator:
 
     def _commit_first_try(self, t_new: float, out: KernelStep) -> None:
         """:meth:`_commit` of a converged first try, without its result objects (the state waits)."""
-        counts, k = out.counts, self.kinematics
         self.counters["steps"] += 1
-        self.counters["newton_iterations"] += int(counts[5])
-        self.counters["residual_evaluations"] += int(counts[0])
-        self.counters["tangent_factorizations"] += int(counts[1])
-        for key, j in (("position_solves", 2), ("position_iterations", 3), ("factorizations", 4)):
-            k.counters[key] += int(counts[j])
+        self.counters["newton_iterations"] += out.iterations
+        self.counters["residual_evaluations"] += out.residual_evaluations
+        self.counters["tangent_factorizations"] += out.factorizations
+        count_kinematics(self.kinematics, out)
         if out.observed >= 0.0:
             self._newton_rate = float(out.observed)
         self._zdd_previous = self.zdd
         self.t, self.z, self.zd, self.zdd = t_new, out.z, out.zd, out.dw
 
-    def _last_factor_arrays(self, pending: KernelStep | None) -> tuple:
-        """The kinematics' last factorization as ``(lu, piv, lower, have)``: the pending first
-        try's, else the one the kinematics hold."""
-        if pending is not None and pending.has_last:
-            return pending.last_lu, pending.last_piv, pending.last_lower, True
-        k = self.kinematics
-        have = isinstance(k._last_factor, BlockFactor)
-        last = k._last_factor if have else k._no_factor
-        return last.lu, last.piv, last.lower, have
-
     def _settle(self, pending: KernelStep | None) -> None:
-        """The state and the kinematics' factorization of the pending first try as objects
-        (what :func:`~observer.compiled_trapezoidal.record_kernel_attempt` and
-        :func:`~observer.compiled_trapezoidal.converged_step_result` make of a step)."""
-        if pending is None:
-            return
-        k = self.kinematics
-        if pending.has_last:
-            k._last_factor = BlockFactor(k.compiled, pending.last_lu, pending.last_piv, pending.last_lower)
-        self.state = converged_step_result(k, self.t, pending, self._stiffness, False, 0, pending.counts).state
+        """The pending first try's state and factorizations become objects."""
+        if pending is not None:
+            self.state = settled_state(self.kinematics, self.t, pending)
 
     def _step_impl(self, t_new: float) -> StepResult:
         start = StepStart(self.t, self.state, self.z, self.zd, self.zd, self.zdd,

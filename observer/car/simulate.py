@@ -143,7 +143,7 @@ def simulate_model(
         rec.record(integ.state, integ.z, integ.zdd)
 
         def set_inputs(k: int, t: float) -> None:
-            car.inputs.set(maneuver_inputs(maneuver, k * dt))     # step k at k dt, t its sum of steps
+            car.inputs.set(maneuver_inputs(maneuver, k * dt))     # at k dt (t: the sum of the steps)
 
         try:
             # the steps in blocks, each block recorded after it (untimed)
