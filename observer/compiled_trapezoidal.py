@@ -150,7 +150,8 @@ def first_try_model_step(kinematics: CompiledMatrixR, t: float, dt: float, state
     output where that try converged, else None.
 
     ``state``: the start's ``(q, qd, c, R)``; ``last``: the kinematics' last factorization as
-    ``(lu, piv, lower, have)``. Nothing is recorded (no counters, no factorization kept): on
+    ``(lu, piv, lower, have)``; ``tangent``: blocks of ``n_i x n_i`` C-contiguous float arrays
+    (as :class:`~observer.integrator.TrapezoidalIntegrator` makes them; not copied). Nothing is recorded (no counters, no factorization kept): on
     None the caller makes the step with :func:`compiled_trapezoidal_step` from the same
     start, which tries again identically, retries with a refreshed tangent and raises the
     step's errors.
@@ -163,8 +164,8 @@ def first_try_model_step(kinematics: CompiledMatrixR, t: float, dt: float, state
     k1, k2, c1, c2, d0 = _no_kalman_arguments(ni)
     out = step_kernel(
         k.compiled, float(t), float(dt), drive, rate, acc, inputs, q, qd, c, r, _f(z), _f(zd), _f(zd), _f(dw),
-        np.zeros(ni) if dw_step is None else _f(dw_step), k1, k2, c1, c2, False, d0, _m(tangent.rkr, ni, ni),
-        _m(tangent.rcr, ni, ni), False, q, qd, r, none.lu, none.piv, none.lower, *last,
+        np.zeros(ni) if dw_step is None else _f(dw_step), k1, k2, c1, c2, False, d0, tangent.rkr, tangent.rcr,
+        False, q, qd, r, none.lu, none.piv, none.lower, *last,
         float(acceleration_tol), int(max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter, float(first_theta))
     return KernelStep(*out) if out[0] == CONVERGED else None
 

@@ -128,10 +128,12 @@ class TrapezoidalIntegrator:
 
     # -------------------------------------------------------------------------------
     def _stiffness_damping(self, state: KinematicState) -> TangentBlocks:
-        """The force part of Eq. (20), ``R^T K R`` and ``R^T C R`` (module docstring)."""
+        """The force part of Eq. (20), ``R^T K R`` and ``R^T C R`` (module docstring), as
+        C-contiguous float arrays (what :func:`~observer.compiled_trapezoidal.first_try_model_step`
+        takes as they are)."""
         self.counters["tangent_evaluations"] += 1
         _, rkr, rcr = self.kinematics.projected_stiffness_damping(state, self.fd_step)
-        return TangentBlocks(rkr, rcr)
+        return TangentBlocks(np.ascontiguousarray(rkr, dtype=float), np.ascontiguousarray(rcr, dtype=float))
 
     def _tangent_matrix(self, state: KinematicState) -> np.ndarray:
         """Eq. (20) with K_1 = K_2 = 0 at ``state``, its force part evaluated there."""

@@ -405,7 +405,7 @@ def test_driver_values_are_the_drivers_time_functions_in_row_order(car):
     rack = maneuver.rack_m.derivatives(T_RACK)
     assert tuple(values[:, 0]) == rack and all(v != 0.0 for v in rack)
     for which in range(3):
-        np.testing.assert_array_equal(values[which], quad._drive(T_RACK, which)[quad._driver_rows])
+        np.testing.assert_array_equal(values[which], quad._drive(T_RACK, which)[quad.driver_rows])
     car.inputs.follow(None)
 
 

@@ -36,6 +36,17 @@ def test_refresh_spread_is_checked_against_refresh_every():
         car_observer(params, load_maneuver(), 1e-3, refresh_every=20, refresh_spread=30)
 
 
+@pytest.mark.parametrize("measurement, every, spread", [("continuous", 60, 15), ("discrete", 20, 4)])
+def test_default_refresh_interval_and_spread_follow_the_measurement(measurement, every, spread):
+    params = load_parameters(variant="model")
+    _, obs = car_observer(params, load_maneuver(), 1e-3, measurement=measurement)
+    assert (obs.refresh_every, obs.refresh_spread) == (every, spread)
+    _, obs = car_observer(params, load_maneuver(), 1e-3, measurement=measurement, refresh_every=10)
+    assert (obs.refresh_every, obs.refresh_spread) == (10, min(spread, 10))
+    with pytest.raises(ValueError, match="refresh_every = 0"):
+        car_observer(params, load_maneuver(), 1e-3, measurement=measurement, refresh_every=0)
+
+
 @pytest.fixture(scope="module")
 def car_run():
     """The car's observer over its first 47 steps with the refresh of step 20 spread over 8 updates,

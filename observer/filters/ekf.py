@@ -179,6 +179,12 @@ class EKFObserver:
         whose Newton-Raphson stalls refreshes at once. On the car's first 2 s, 20 instead of
         10 costs 10 % more Newton iterations and 12 % less CPU, and moves the estimate by
         less than 1e-4 m from one linearized at every step.
+        None (default): 60 for continuous measurements, 20 for discrete ones (whose
+        samples read A through their C, see ``refresh_spread``). The paper's observer on
+        the whole default maneuver (paired one-off runs, one update of each in turn): 60
+        instead of 20 takes 13 % less CPU per update (40: 10 %; 120: another 5 % less
+        than 60) for 1.385 instead of 1.301 Newton iterations per step, and the estimates
+        of the two stay within 1.1e-5 (m, rad) of each other.
     refresh_spread
         Updates each periodic refresh is spread over
         (:mod:`observer.filters.refresh_in_parts`): the forward-difference columns of A in
@@ -263,7 +269,7 @@ class EKFObserver:
     max_iter: int = 60
     fd_step: float = 1e-7
     jacobian: str = "finite-difference"
-    refresh_every: int = 20
+    refresh_every: int | None = None
     refresh_spread: int | None = None
     gate: InnovationGate = InnovationGate()
     max_correction_rate: float = np.inf
@@ -296,6 +302,8 @@ class EKFObserver:
             self.prediction = "linearized" if self.measurement == "discrete" else "extrapolated"
         if self.prediction not in ("extrapolated", "linearized"):
             raise ValueError(f"prediction = {self.prediction!r}: use 'extrapolated' or 'linearized'")
+        if self.refresh_every is None:
+            self.refresh_every = 60 if self.measurement == "continuous" else 20
         if self.refresh_every < 1:
             raise ValueError(f"refresh_every = {self.refresh_every!r} must be at least 1")
         if self.refresh_spread is None:

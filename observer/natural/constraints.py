@@ -117,8 +117,7 @@ class QuadraticConstraints:
         else:
             self.b = np.zeros((m, n))
         self.c = np.array(self._c, dtype=float)
-        self._driver_rows = np.array(sorted(self._drivers), dtype=int)
-        self._driver_row_list = tuple(sorted(self._drivers))
+        self._driver_rows = tuple(sorted(self._drivers))
         self._drive_t: float | None = None
         self._drive_values = np.zeros((3, m))
         self._built = True
@@ -139,15 +138,19 @@ class QuadraticConstraints:
         """
         if t != self._drive_t:
             values = np.zeros((3, self.size))
-            for row in self._driver_rows:
-                values[:, row] = self._drivers[row](t)
+            values[:, self.driver_rows] = self.driver_values(t)
             self._drive_t, self._drive_values = t, values
         return self._drive_values[which]
 
+    @property
+    def driver_rows(self) -> np.ndarray:
+        """The rows of the drivers, ascending (the columns of :meth:`driver_values`)."""
+        return np.array(self._driver_rows, dtype=np.int64)
+
     def driver_values(self, t: float) -> np.ndarray:
         """``f(t), df/dt, d2f/dt2`` (rows) of each driver, in row order (columns): ``(3, drivers)``."""
-        return np.array(tuple(zip(*(self._drivers[row](t) for row in self._driver_row_list))), dtype=float
-                        ).reshape(3, len(self._driver_row_list))
+        return np.array(tuple(zip(*(self._drivers[row](t) for row in self._driver_rows))), dtype=float
+                        ).reshape(3, len(self._driver_rows))
 
     def phi(self, q: np.ndarray, t: float) -> np.ndarray:
         """Phi(q, t)."""

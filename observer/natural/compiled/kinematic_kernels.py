@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from observer.natural.compiled.dense_kernels import cholesky_factor_solve, cholesky_lower, cholesky_solve, matmul
+from observer.natural.compiled.dense_kernels import cholesky_factor_solve, cholesky_lower, matmul
 from observer.natural.compiled.force_kernels import applied_forces
 from observer.natural.compiled.constraint_kernels import (
     acceleration_term, factor_blocks, phi, phi_q, seed_angles, solve_blocks, solve_blocks_vector,
@@ -242,9 +242,18 @@ def kinematics(sa, q_guess, z, zd, drive, drive_rate, drive_acc, lu, piv, lower,
 @njit(cache=True)
 def accelerations_at(sa, r, c, q, qd, inputs):
     """Eq. (6): ``zdd = Mbar^{-1} Qbar`` and Mbar; ``ok`` False where Mbar is not positive definite."""
-    mbar, qbar = project(sa, r, c, applied_forces(sa, inputs, q, qd))
-    zdd, ok = cholesky_solve(mbar, qbar)
+    zdd, mbar, _, ok = _factored_accelerations_at(sa, r, c, q, qd, inputs)
     return zdd, mbar, ok
+
+
+@njit(cache=True)
+def _factored_accelerations_at(sa, r, c, q, qd, inputs):
+    """:func:`accelerations_at` and the lower Cholesky factor of Mbar it solved with."""
+    mbar, qbar = project(sa, r, c, applied_forces(sa, inputs, q, qd))
+    low, ok = cholesky_lower(mbar)
+    if not ok:
+        return qbar.copy(), mbar, low, False
+    return cholesky_factor_solve(low, np.ascontiguousarray(qbar).reshape(qbar.size, 1)).ravel(), mbar, low, True
 
 
 @njit(cache=True)
@@ -261,11 +270,10 @@ def jacobian_of_accelerations(sa, q, qd, c, r, lu, piv, lower, drive_rate, drive
     w = np.empty(ni)
     for k in range(ni):
         w[k] = qd[iz[k]]
-    zdd0, mbar, ok = accelerations_at(sa, r, c, q, qd, inputs)
+    zdd0, mbar, low, ok = _factored_accelerations_at(sa, r, c, q, qd, inputs)   # a w-column keeps R: Mbar, low
     dz, dw = np.empty((ni, j1 - j0)), np.empty((ni, j1 - j0))
     if not ok:
         return mbar, dz, dw, False
-    low = cholesky_lower(mbar)[0]       # a w-column keeps R, so Mbar and its factor
     flu, fpiv, flower = np.empty_like(lu), np.empty_like(piv), np.empty_like(lower)
     zero = np.zeros(ni)
     for j in range(j0, j1):

@@ -183,7 +183,7 @@ def system_arrays(kinematics: MatrixR) -> SystemArrays:
         dot_factor=dot[:, 3].copy(),
         scalar_row=scalar[:, 0].astype(np.int64), scalar_i=scalar[:, 1].astype(np.int64),
         scalar_j=scalar[:, 2].astype(np.int64), scalar_v=scalar[:, 3].copy(),
-        quad_offset=offset, driver_rows=np.asarray(quad._driver_rows, dtype=np.int64),
+        quad_offset=offset, driver_rows=quad.driver_rows,
         angle_theta=np.array([x.theta for x in angles.items], dtype=np.int64),
         angle_expr=angle_expr, seed_start=seed_start, seed_coef=seed_coef, expressions=table.arrays(),
         row_order=order.row_order, col_order=order.column_order, block_offsets=order.offsets, block_data=block_data,
