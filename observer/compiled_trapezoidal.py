@@ -201,10 +201,10 @@ def record_kernel_attempt(k: CompiledMatrixR, out: tuple) -> None:
 def count_kinematics(k: CompiledMatrixR, out: tuple) -> None:
     """The kinematics' counters take a :func:`step_kernel` call's position solves and
     iterations and its factorizations of ``Phi_d``."""
-    counts = out[1]
-    k.counters["position_solves"] += int(counts[2])
-    k.counters["position_iterations"] += int(counts[3])
-    k.counters["factorizations"] += int(counts[4])
+    _, _, solves, position_iterations, factorizations, _ = out[1].tolist()
+    k.counters["position_solves"] += solves
+    k.counters["position_iterations"] += position_iterations
+    k.counters["factorizations"] += factorizations
 
 
 def converged_step_result(k: CompiledMatrixR, t: float, out: tuple, tangent: TangentBlocks, refreshed: bool,

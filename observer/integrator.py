@@ -216,10 +216,11 @@ class TrapezoidalIntegrator:
 
     def _commit_first_try(self, t_new: float, out: KernelStep) -> None:
         """:meth:`_commit` of a converged first try, without its result objects (the state waits)."""
+        residuals, tangent_lus, _, _, _, iterations = out.counts.tolist()
         self.counters["steps"] += 1
-        self.counters["newton_iterations"] += out.iterations
-        self.counters["residual_evaluations"] += out.residual_evaluations
-        self.counters["tangent_factorizations"] += out.factorizations
+        self.counters["newton_iterations"] += iterations
+        self.counters["residual_evaluations"] += residuals
+        self.counters["tangent_factorizations"] += tangent_lus
         count_kinematics(self.kinematics, out)
         if out.observed >= 0.0:
             self._newton_rate = float(out.observed)

@@ -119,10 +119,15 @@ class NewtonResult(NamedTuple):
 #: the smallest contraction :func:`first_contraction` takes from an observed rate, for a model
 #: run: its Newton leftovers add up open loop over the run
 MODEL_CONTRACTION_FLOOR = 0.1
-#: the same for an observer: its measurement pulls each step's leftover back within a few
-#: steps (the settled K C dt is about 0.44 on the car), so the leftovers do not add up and
-#: the observed rate (about 0.003 on the car) is taken as it is, down to 0.01
-OBSERVER_CONTRACTION_FLOOR = 0.01
+#: the same for an observer whose measurement corrects every step (continuous): it pulls each
+#: step's leftover back within a few steps (the settled K C dt is about 0.44 on the car), so
+#: the leftovers do not add up and the observed rate (0.001 to 0.01 on the car) is taken as
+#: it is, down to 0.001
+OBSERVER_CONTRACTION_FLOOR = 0.001
+#: the same for an observer of discrete samples a few steps apart, whose leftovers add up
+#: open loop between two samples: 0.01 (on the ``esc`` set, 0.001 made 1.38 instead of 1.48
+#: Newton iterations per step for the same CPU time; paired one-off runs)
+DISCRETE_OBSERVER_CONTRACTION_FLOOR = 0.01
 
 
 def first_contraction(rate: float | None, floor: float = MODEL_CONTRACTION_FLOOR) -> float:
@@ -132,9 +137,10 @@ def first_contraction(rate: float | None, floor: float = MODEL_CONTRACTION_FLOOR
     here with the rate taken as at least ``floor``: between ``floor^0.8`` and 1/2, 1/2
     without one. A first correction then stops Newton when it is within
     ``(1 - theta) / theta`` tolerances: about 5 for the model (floor 0.1), which keeps it on
-    the solution at a 10^4 times smaller tolerance; about 39 for an observer (floor
-    :data:`OBSERVER_CONTRACTION_FLOOR`), whose leftovers the measurement corrects
-    (tests/test_integrator_convergence.py holds both).
+    the solution at a 10^4 times smaller tolerance; about 250 for an observer of continuous
+    measurements (floor :data:`OBSERVER_CONTRACTION_FLOOR`) and 39 for one of discrete
+    samples (:data:`DISCRETE_OBSERVER_CONTRACTION_FLOOR`), whose leftovers the measurement
+    corrects (tests/test_integrator_convergence.py holds the model's and the continuous one).
     """
     if rate is None:
         return 0.5

@@ -227,6 +227,18 @@ def test_inputs_set_anew_for_the_same_instant_are_seen(car_pair):
         assert rel(fast.applied_forces(state.q, state.qd, 0.0), reference) < 1e-12
 
 
+def test_force_inputs_of_a_wrong_count_raise(car_pair):
+    """A group's input function giving other than its count of values is an error that
+    says so (not a value broadcast or left out)."""
+    _, fast = car_pair
+    forces = fast.forces
+    offset, count, _ = forces.input_functions[0]
+    for wrong in (count - 1, count + 1):
+        bad = forces._replace(input_functions=((offset, count, lambda t, n=wrong: [1.0] * n),))
+        with pytest.raises(ValueError, match=f"gave {wrong} values for its {count}"):
+            bad.inputs(0.0)
+    assert forces.inputs(0.0).shape == (forces.n_inputs,)
+
 
 def test_accelerations_see_a_force_element_added_after_build():
     """The compiled Eq. (6) lays the force elements out again when one is added to the built

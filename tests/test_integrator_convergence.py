@@ -113,12 +113,13 @@ def test_first_correction_from_the_last_steps_contraction_keeps_the_car_on_the_e
 
 
 def test_an_observers_first_correction_at_its_observed_contraction_keeps_it_on_the_exact_estimate():
-    """The observer's floor on the assumed contraction (OBSERVER_CONTRACTION_FLOOR, 0.01
+    """The observer's floor on the assumed contraction (OBSERVER_CONTRACTION_FLOOR, 0.001
     against the model's 0.1): over the car's first second its estimate stays within 5e-9 m
     (rad) in z and 5e-6 m/s (rad/s) in w of the observer's at a 10^4 times smaller tolerance
-    (a one-off run over 3 s: 8.8e-10 and 4.7e-7, against 7.6e-10 and 4.7e-7 with the model's
-    floor), in fewer than 1.5 Newton iterations per step once the start is over (the
-    model's floor takes 2.0 there)."""
+    (a one-off run over 3 s: 2.7e-9 and 1.2e-6, against 3.4e-9 and 1.2e-6 with the floor
+    0.01 it had before), in fewer than 1.2 Newton iterations per step once the start is over
+    (that run: 1.007 after 0.5 s, 1.293 with the floor 0.01; the model's floor takes 2.0
+    there)."""
     from observer.car.simulate import car_observer, simulate_model
     from vehicle.maneuver import load_maneuver
     from vehicle.parameters import load_parameters
@@ -136,7 +137,7 @@ def test_an_observers_first_correction_at_its_observed_contraction_keeps_it_on_t
     z_exact, w_exact, _ = run(acceleration_tol=1e-8)
     assert np.abs(z - z_exact).max() < 5e-9
     assert np.abs(w - w_exact).max() < 5e-6
-    assert iterations[500:].mean() < 1.5
+    assert iterations[500:].mean() < 1.2
 
 
 def _trapezoidal_sequence(acceleration, dt: float, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -99,8 +99,8 @@ from observer.sensors.measurement import (
     MeasurementPoint, Sensor, StackedMeasurement, check_sample, sensor_table, stack_measurement,
 )
 from observer.trapezoidal import (
-    DEFAULT_ACCELERATION_TOL, OBSERVER_CONTRACTION_FLOOR, Correction, NewtonError, Prediction, StepResult, StepStart,
-    extrapolated_dw_step, first_contraction, two_size_step,
+    DEFAULT_ACCELERATION_TOL, DISCRETE_OBSERVER_CONTRACTION_FLOOR, OBSERVER_CONTRACTION_FLOOR, Correction,
+    NewtonError, Prediction, StepResult, StepStart, extrapolated_dw_step, first_contraction, two_size_step,
 )
 
 __all__ = ["EKFObserver", "Estimate", "Linearization", "MeasurementError", "TwoSizeObserver"]
@@ -755,11 +755,19 @@ class EKFObserver:
             *last, self.z, self.w, self.dw, model.a_wz, model.a_ww)
         return linearized_dw_step(self.zd, self.w, self.dw, self.dt, *model, drift)
 
+    @property
+    def _contraction_floor(self) -> float:
+        """The floor of :func:`~observer.trapezoidal.first_contraction` for this observer's
+        measurements (:data:`~observer.trapezoidal.OBSERVER_CONTRACTION_FLOOR` where a sample
+        corrects every step, :data:`~observer.trapezoidal.DISCRETE_OBSERVER_CONTRACTION_FLOOR`
+        for discrete ones)."""
+        return OBSERVER_CONTRACTION_FLOOR if self.measurement == "continuous" else DISCRETE_OBSERVER_CONTRACTION_FLOOR
+
     def _kernel_newton(self) -> tuple:
         """The last arguments of the one-call kernels: the Newton-Raphson's tolerances and limits."""
         k = self.kinematics
         return (float(self.acceleration_tol), int(self.max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter,
-                float(first_contraction(self._newton_rate, OBSERVER_CONTRACTION_FLOOR)))
+                float(first_contraction(self._newton_rate, self._contraction_floor)))
 
     def _coordinate_stack(self, present: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
         """The coordinate index, per-sample covariance and channel names of the sensors
@@ -829,7 +837,7 @@ class EKFObserver:
         result = step(self.kinematics, prior.start, t, self.dt, correction, self._blocks, self._linearization,
                       self.acceleration_tol, self.max_iter, prior.prediction, prior.state,
                       step_label=f" (observer step {self.counters['steps'] + 1})",
-                      first_theta=first_contraction(self._newton_rate, OBSERVER_CONTRACTION_FLOOR))
+                      first_theta=first_contraction(self._newton_rate, self._contraction_floor))
         self.counters["residual_evaluations"] += result.residual_evaluations
         return result
 
@@ -903,7 +911,7 @@ class TwoSizeObserver(EKFObserver):
     def _step_impl(self, t: float, correction: Correction, prior: _Prior) -> StepResult:
         result = two_size_step(self.kinematics, prior.start, t, self.dt, correction, self.acceleration_tol,
                                self.max_iter, self.fd_step, step_label=f" (observer step {self.counters['steps'] + 1})",
-                               first_theta=first_contraction(self._newton_rate, OBSERVER_CONTRACTION_FLOOR))
+                               first_theta=first_contraction(self._newton_rate, self._contraction_floor))
         self.counters["residual_evaluations"] += result.residual_evaluations
         return StepResult(result.t, result.state, result.z, result.zd, result.w, result.dw, result.iterations,
                           result.residual_evaluations, result.factorizations, self._blocks, False, result.newton_rate)

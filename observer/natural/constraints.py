@@ -149,8 +149,10 @@ class QuadraticConstraints:
 
     def driver_values(self, t: float) -> np.ndarray:
         """``f(t), df/dt, d2f/dt2`` (rows) of each driver, in row order (columns): ``(3, drivers)``."""
-        return np.array(tuple(zip(*(self._drivers[row](t) for row in self._driver_rows))), dtype=float
-                        ).reshape(3, len(self._driver_rows))
+        values = np.empty((3, len(self._driver_rows)))
+        for column, row in enumerate(self._driver_rows):
+            values[:, column] = self._drivers[row](t)
+        return values
 
     def phi(self, q: np.ndarray, t: float) -> np.ndarray:
         """Phi(q, t)."""

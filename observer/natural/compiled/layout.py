@@ -201,14 +201,23 @@ class ForceArrays(NamedTuple):
     fdata: tuple
     idata: tuple
     n_inputs: int
-    input_functions: tuple     # (offset, function of t) of every group with time inputs
+    input_functions: tuple     # (offset, count, function of t) of every group with time inputs
 
     def inputs(self, t: float) -> np.ndarray:
-        """The groups' time-dependent values at t, in one vector."""
+        """The groups' time-dependent values at t, in one vector.
+
+        Raises
+        ------
+        ValueError
+            A group's function gave other than its count of values.
+        """
         out = np.zeros(self.n_inputs)
-        for offset, function in self.input_functions:
-            values = np.asarray(function(t), dtype=float)
-            out[offset:offset + values.size] = values
+        for offset, count, function in self.input_functions:
+            values = function(t)
+            if len(values) != count:
+                raise ValueError(f"the force inputs at t = {t!r} s: the group at offset {offset} gave "
+                                 f"{len(values)} values for its {count}")
+            out[offset:offset + count] = values
         return out
 
 
@@ -240,7 +249,7 @@ def force_arrays(elements) -> ForceArrays:
         ints = np.array(group.idata, dtype=np.int64).copy()
         ints[0] = offset
         if group.n_inputs:
-            functions.append((offset, group.inputs))
+            functions.append((offset, group.n_inputs, group.inputs))
             offset += group.n_inputs
         kernels.append(group.kernel)
         fdata.append(np.ascontiguousarray(group.fdata, dtype=float))
