@@ -127,19 +127,6 @@ class KernelStep(NamedTuple):
     extra: np.ndarray
     observed: float
 
-    @property
-    def iterations(self) -> int:
-        return int(self.counts[5])
-
-    @property
-    def residual_evaluations(self) -> int:
-        return int(self.counts[0])
-
-    @property
-    def factorizations(self) -> int:
-        """Of the tangent."""
-        return int(self.counts[1])
-
 
 def first_try_model_step(kinematics: CompiledMatrixR, t: float, dt: float, state: tuple, z: np.ndarray,
                          zd: np.ndarray, dw: np.ndarray, dw_step: np.ndarray | None, tangent: TangentBlocks,
@@ -151,10 +138,10 @@ def first_try_model_step(kinematics: CompiledMatrixR, t: float, dt: float, state
 
     ``state``: the start's ``(q, qd, c, R)``; ``last``: the kinematics' last factorization as
     ``(lu, piv, lower, have)``; ``tangent``: blocks of ``n_i x n_i`` C-contiguous float arrays
-    (as :class:`~observer.integrator.TrapezoidalIntegrator` makes them; not copied). Nothing is recorded (no counters, no factorization kept): on
-    None the caller makes the step with :func:`compiled_trapezoidal_step` from the same
-    start, which tries again identically, retries with a refreshed tangent and raises the
-    step's errors.
+    (as :class:`~observer.integrator.TrapezoidalIntegrator` makes them; not copied). Nothing
+    is recorded (no counters, no factorization kept): on None the caller makes the step with
+    :func:`compiled_trapezoidal_step` from the same start, which tries again identically,
+    retries with a refreshed tangent and raises the step's errors.
     """
     k = kinematics
     ni = z.size
@@ -184,18 +171,22 @@ def settled_state(kinematics: CompiledMatrixR, t: float, out: KernelStep) -> Kin
     """A converged first try's kinematic state, its factorization kept by the kinematics as
     their last (what :func:`record_kernel_attempt` and :func:`converged_step_result` make of
     a step, without the counters)."""
-    if out.has_last:
-        kinematics._last_factor = BlockFactor(kinematics.compiled, out.last_lu, out.last_piv, out.last_lower)
+    _keep_last_factor(kinematics, out)
     return _kernel_state(kinematics, t, out)
 
 
 def record_kernel_attempt(k: CompiledMatrixR, out: tuple) -> None:
     """The kinematics' bookkeeping of one :func:`step_kernel` call: its last factorization
     and its counters (position solves and iterations, factorizations)."""
+    _keep_last_factor(k, out)
+    count_kinematics(k, out)
+
+
+def _keep_last_factor(k: CompiledMatrixR, out: tuple) -> None:
+    """The kinematics keep a :func:`step_kernel` call's last factorization of ``Phi_d``, if it made one."""
     l_lu, l_piv, l_lower, has_last = out[10], out[11], out[12], out[13]
     if has_last:
         k._last_factor = BlockFactor(k.compiled, l_lu, l_piv, l_lower)
-    count_kinematics(k, out)
 
 
 def count_kinematics(k: CompiledMatrixR, out: tuple) -> None:
