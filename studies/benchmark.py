@@ -2,8 +2,8 @@
 
 CPU time and Newton iterations of the in-house model and of the observer (model +100 kg
 with the EKF) against the Exudyn prototype on the same maneuver, measured side by side:
-the runs alternate (prototype, model, observer with the paper's sensors, observer with the
-``esc`` sensor set, ...) in one process, ``--repeats`` times, and the study reports medians
+the runs alternate (prototype, model, observer with the paper's sensors, the same on noisy
+samples, observer with the ``esc`` sensor set, ...) in one process, ``--repeats`` times, and the study reports medians
 and the medians of the per-repeat ratios, so that a noisy, shared machine affects all
 alike. The model and the observers run on the compiled path (:mod:`observer.natural.compiled`);
 an observer's CPU time is that of its ``update(t, y, u)`` calls with their samples and
@@ -11,6 +11,12 @@ inputs (what an online user pays), the model's that of its steps with their inpu
 recording of the runs. The n_i and 2 n_i observer formulations are compared the same way
 over ``--formulation-t-end`` seconds. Profiles of the model and of the observer (cProfile,
 ``--profile-t-end`` seconds) show where their time goes.
+
+The paper's channels are fed twice: as the prototype gives them (the paper's study) and with
+Gaussian noise of the standard deviations its filter assumes
+(:class:`~observer.car.covariances.ObserverCovariances`, drawn from ``--seed``, as in
+``studies.sensor_sets``): with noise each sample kicks the estimate, so that every step's
+Newton-Raphson starts farther from its solution.
 
 Online latency: each observer fed one sample at a time, as from a live sensor stream, over
 the whole maneuver (``--observer-t-end`` to shorten both observers' runs); the wall-clock time of each update
@@ -34,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import dataclasses
 import io
 import pstats
 import os
@@ -51,6 +58,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from observer.car.covariances import ObserverCovariances
 from observer.car.observe import car_measurements, observe_car
 from observer.car.simulate import car_observer, simulate_model, simulate_observer
 from studies.cli import positive_float, positive_int, run_main
@@ -81,7 +89,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="horizon of the n_i against 2 n_i observer comparison, s")
     ap.add_argument("--observer-t-end", type=positive_float, default=None,
                     help="horizon of the observers' runs (CPU time and latency), s (default: the whole run)")
-    ap.add_argument("--seed", type=int, default=20261215, help="seed of the esc set's sensor noise")
+    ap.add_argument("--seed", type=int, default=20261215, help="seed of the sensor noise (esc set, noisy paper channels)")
     ap.add_argument("--no-startup", action="store_true", help="skip the start-up measurement")
     return ap.parse_args(argv)
 
@@ -136,6 +144,16 @@ def paper_observer_run(params, maneuver, measurements: VehicleRun) -> dict:
             "stats": latency_stats(latency, refreshed, measurements.dt)}
 
 
+def noisy_paper_channels(measurements: VehicleRun, seed: int) -> VehicleRun:
+    """``measurements`` with Gaussian noise on the paper's 14 channels, of the standard
+    deviations the observer's filter assumes (``ObserverCovariances().sensor_std``), drawn
+    from ``numpy.random.default_rng([seed, 1])`` (a stream apart from the esc set's)."""
+    std = np.asarray(ObserverCovariances().sensor_std, dtype=float)
+    rng = np.random.default_rng([seed, 1])
+    return dataclasses.replace(measurements, channels=measurements.channels
+                               + rng.normal(size=measurements.channels.shape) * std)
+
+
 def esc_observer_run(params, maneuver, truth: VehicleRun, seed: int) -> dict:
     """The observer with the ``esc`` sensor set on measured data (noise, bias, quantization
     drawn from ``seed``; the inputs from the steering sensor and the engine map), as in
@@ -179,17 +197,18 @@ def startup_times() -> dict:
                     "the observer's set-up and 20 updates"}
 
 
-def _latency_figure(paper: dict, esc: dict, dt: float, path: Path) -> None:
-    """Histograms of the per-update latencies of both observers over the whole run."""
-    fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    every = np.concatenate([paper["latency_s"], esc["latency_s"]]) * 1e3
+def _latency_figure(paper: dict, noisy: dict, esc: dict, dt: float, path: Path) -> None:
+    """Histograms of the per-update latencies of the observers over the whole run."""
+    fig, axes = plt.subplots(3, 1, figsize=(7, 8.5), sharex=True)
+    every = np.concatenate([paper["latency_s"], noisy["latency_s"], esc["latency_s"]]) * 1e3
     bins = np.geomspace(max(every.min(), 1e-3), every.max() * 1.01, 70)
-    lat, refreshed = 1e3 * paper["latency_s"], paper["refreshed"]
-    axes[0].hist([lat[~refreshed], lat[refreshed]], bins=bins, stacked=True,
-                 label=["updates", "updates that refresh the linearization (A, Eq. 9)"])
-    axes[0].set_title(f"paper's 14 sensors: {lat.size} updates", fontsize=9)
-    axes[1].hist(1e3 * esc["latency_s"], bins=bins, label="updates")
-    axes[1].set_title(f"esc set: {esc['latency_s'].size} updates", fontsize=9)
+    for ax, run, title in ((axes[0], paper, "paper's 14 sensors"), (axes[1], noisy, "paper's 14 sensors, noisy samples")):
+        lat, refreshed = 1e3 * run["latency_s"], run["refreshed"]
+        ax.hist([lat[~refreshed], lat[refreshed]], bins=bins, stacked=True,
+                label=["updates", "updates that refresh the linearization (A, Eq. 9)"])
+        ax.set_title(f"{title}: {lat.size} updates", fontsize=9)
+    axes[2].hist(1e3 * esc["latency_s"], bins=bins, label="updates")
+    axes[2].set_title(f"esc set: {esc['latency_s'].size} updates", fontsize=9)
     for ax in axes:
         ax.axvline(1e3 * dt, color="k", ls="--", label=f"deadline dt = {1e3 * dt:g} ms")
         ax.axvline(0.5e3 * dt, color="r", ls=":", label="p99 target (0.5 ms)")
@@ -197,7 +216,7 @@ def _latency_figure(paper: dict, esc: dict, dt: float, path: Path) -> None:
         ax.set_yscale("log")
         ax.set_ylabel("updates")
         ax.legend(fontsize=7)
-    axes[1].set_xlabel("wall-clock time of one update(t, y, u) (ms, shared machine)")
+    axes[2].set_xlabel("wall-clock time of one update(t, y, u) (ms, shared machine)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -213,12 +232,13 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     model_params = params.with_extra_chassis_mass(MODEL_EXTRA_MASS_KG)
     if args.observer_t_end is not None and not (np.isfinite(args.observer_t_end) and args.observer_t_end >= 10 * args.dt):
         raise ValueError(f"--observer-t-end = {args.observer_t_end!r} s must cover at least 10 steps")
-    rows, formulations, latencies, esc_rows = [], [], [], []
+    rows, formulations, latencies, esc_rows, noisy_rows = [], [], [], [], []
     for k in range(args.repeats):
         proto = Prototype(params, maneuver, args.dt).simulate(args.t_end)
         model = simulate_model(params, maneuver, args.dt, args.t_end, z0=proto.channels[0])
         observed = proto if args.observer_t_end is None else proto.until(args.observer_t_end)
         observer = paper_observer_run(model_params, maneuver, observed)
+        noisy = paper_observer_run(model_params, maneuver, noisy_paper_channels(observed, args.seed))
         esc = esc_observer_run(model_params, maneuver, observed, args.seed)
         # per simulated second, so that a shorter observer horizon compares too
         proto_rate = proto.cpu_time_s / float(proto.time[-1] - proto.time[0])
@@ -233,7 +253,11 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
             "ratio_observer_to_prototype": observer["cpu_time_s"] / obs_t / proto_rate, "steps": model.steps,
             "simulated_time_s": float(model.time[-1]), "observer_simulated_time_s": obs_t,
         })
-        esc_latency = esc
+        esc_latency, noisy_latency = esc, noisy
+        noisy_rows.append({"observer_cpu_time_s": noisy["cpu_time_s"],
+                           "observer_newton_iterations": noisy["newton_iterations"],
+                           "ratio_observer_to_prototype": noisy["cpu_time_s"] / obs_t / proto_rate,
+                           "latency": noisy["stats"]})
         esc_rows.append({"observer_cpu_time_s": esc["cpu_time_s"], "observer_newton_iterations": esc["newton_iterations"],
                          "ratio_observer_to_prototype": esc["cpu_time_s"] / obs_t / proto_rate,
                          "latency": esc["stats"]})
@@ -248,7 +272,8 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         })
         latencies.append(observer)
         print(f"run {k + 1}: prototype {proto.cpu_time_s:.2f} s, model {model.cpu_time_s:.2f} s, "
-              f"observer {observer['cpu_time_s']:.2f} s, esc observer {esc['cpu_time_s']:.2f} s; "
+              f"observer {observer['cpu_time_s']:.2f} s (noisy samples {noisy['cpu_time_s']:.2f} s), "
+              f"esc observer {esc['cpu_time_s']:.2f} s; "
               f"2n_i/n_i {formulations[-1]['ratio_two_n_i_to_n_i']:.2f}", flush=True)
     startup = None if args.no_startup else startup_times()
     med = {key: statistics.median(r[key] for r in rows) for key in rows[0]}
@@ -258,6 +283,9 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     obs_t = rows[0]["observer_simulated_time_s"]
     emed = {key: statistics.median(r[key] for r in esc_rows) for key in esc_rows[0] if key != "latency"}
     elmed = {key: statistics.median(r["latency"][key] for r in esc_rows) for key in esc_rows[0]["latency"]}
+    nmed = {key: statistics.median(r[key] for r in noisy_rows) for key in noisy_rows[0] if key != "latency"}
+    nlmed = {key: statistics.median(r["latency"][key] for r in noisy_rows)
+             for key in noisy_rows[0]["latency"] if noisy_rows[0]["latency"][key] is not None}
     steps, sim_t = rows[0]["steps"], rows[0]["simulated_time_s"]
     summary = {
         "provenance": prov,
@@ -270,6 +298,9 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         "esc": {"sensor_set": "esc", "seed": args.seed, "runs": esc_rows, "median": emed,
                 "latency": {"t_end_s": obs_t, "median": elmed},
                 "real_time_factor": emed["observer_cpu_time_s"] / obs_t},
+        "paper_noisy": {"sensor_std": list(ObserverCovariances().sensor_std), "seed": [args.seed, 1],
+                        "runs": noisy_rows, "median": nmed, "latency": {"t_end_s": obs_t, "median": nlmed},
+                        "real_time_factor": nmed["observer_cpu_time_s"] / obs_t},
         "startup": startup,
         "real_time_factor": {"prototype": med["prototype_cpu_time_s"] / sim_t, "model": med["model_cpu_time_s"] / sim_t,
                              "observer": med["observer_cpu_time_s"] / obs_t},
@@ -279,6 +310,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
             "prototype": med["prototype_newton_iterations"] / steps, "model": med["model_newton_iterations"] / steps,
             "observer": med["observer_newton_iterations"] / round(obs_t / args.dt),
             "esc_observer": emed["observer_newton_iterations"] / round(obs_t / args.dt),
+            "observer_noisy_samples": nmed["observer_newton_iterations"] / round(obs_t / args.dt),
             "paper_model": 22935 / 22900, "paper_observer": 113817 / 22900,
         },
     }
@@ -296,12 +328,15 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         row("prototype (Exudyn)", med["prototype_cpu_time_s"], med["prototype_newton_iterations"], sim_t),
         row("model (in-house, compiled)", med["model_cpu_time_s"], med["model_newton_iterations"], sim_t),
         row("observer, paper's 14 sensors", med["observer_cpu_time_s"], med["observer_newton_iterations"], obs_t),
+        row("observer, paper's 14 sensors, noisy samples", nmed["observer_cpu_time_s"],
+            nmed["observer_newton_iterations"], obs_t),
         row("observer, esc set", emed["observer_cpu_time_s"], emed["observer_newton_iterations"], obs_t),
         "| paper's model | 48.06 | 22935 | 1.00 | 2.10 |",
         "| paper's observer | 228.37 | 113817 | 4.97 | 9.97 |",
         "",
         f"Medians of the ratios of runs made side by side (per simulated second): model/prototype "
         f"{med['ratio_model_to_prototype']:.3f}, observer/prototype {med['ratio_observer_to_prototype']:.3f}, "
+        f"noisy samples {nmed['ratio_observer_to_prototype']:.3f}, "
         f"esc observer/prototype {emed['ratio_observer_to_prototype']:.3f}, observer/model "
         f"{med['ratio_observer_to_model']:.2f} (paper: 4.75).",
         "",
@@ -311,6 +346,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         "| observer | median | 90 % | 99 % | max | updates over dt |",
         "|---|---|---|---|---|---|",
         latency_line("paper's 14 sensors", lmed),
+        latency_line("paper's 14 sensors, noisy samples", nlmed),
         latency_line("esc set", elmed),
         "",
         f"Paper observer: the {lmed['refreshing_updates']:.0f} updates that complete a refresh of the linearization take "
@@ -338,7 +374,7 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
                                       f"{summary['provenance']['git_revision']} -->\n" + table)
         (tmp / "profile_model.txt").write_text(profile_model)
         (tmp / "profile_observer.txt").write_text(profile_observer)
-        _latency_figure(latencies[-1], esc_latency, args.dt, tmp / "latency.png")
+        _latency_figure(latencies[-1], noisy_latency, esc_latency, args.dt, tmp / "latency.png")
     print(table)
     return summary
 

@@ -155,14 +155,17 @@ def test_both_formulations_agree_on_the_car_through_the_start_transient():
     steps (large P0, precise sensors): n_i and 2 n_i give the same estimates. Regression:
     a 2 n_i Newton started from the trapezoidal w (which carries the last step's K1 Delta)
     failed there, 18 steps in the first 0.3 s went predict-only and the estimates parted by
-    7.6e-3."""
+    7.6e-3. Both solve their steps to the model's Newton tolerance (1e-4), so that the gap
+    measures the formulations; at the observer's default (9.5e-3, from Theta) it is 2e-7."""
     from observer.car.simulate import simulate_model, simulate_observer
+    from observer.trapezoidal import DEFAULT_ACCELERATION_TOL
     from vehicle.maneuver import load_maneuver
     from vehicle.parameters import load_parameters
 
     maneuver = load_maneuver()
     truth = simulate_model(load_parameters(), maneuver, DT, 0.1)          # the +100 kg gap below
-    runs = {f: simulate_observer(load_parameters(variant="model"), maneuver, truth, formulation=f)
+    runs = {f: simulate_observer(load_parameters(variant="model"), maneuver, truth, formulation=f,
+                                 acceleration_tol=DEFAULT_ACCELERATION_TOL)
             for f in ("n_i", "2n_i")}
     (a, ca), (b, cb) = runs["n_i"], runs["2n_i"]
     assert ca["limited_corrections"] > 0 and cb["limited_corrections"] == ca["limited_corrections"]

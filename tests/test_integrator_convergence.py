@@ -119,8 +119,12 @@ def test_an_observers_first_correction_at_its_observed_contraction_keeps_it_on_t
     (a one-off run over 3 s: 2.7e-9 and 1.2e-6, against 3.4e-9 and 1.2e-6 with the floor
     0.01 it had before), in fewer than 1.2 Newton iterations per step once the start is over
     (that run: 1.007 after 0.5 s, 1.293 with the floor 0.01; the model's floor takes 2.0
-    there)."""
+    there), all at the model's Newton tolerance, 1e-4. At the observer's default from Theta
+    (9.5e-3, observer.filters.newton_tolerance) the gaps stay under 1e-6 and 1e-4
+    (measured 1.9e-7 and 5.2e-5), a fiftieth of the filter's smallest standard deviations
+    there (5.5e-5 and 0.017 after 0.1 s), in one iteration per step after the start."""
     from observer.car.simulate import car_observer, simulate_model
+    from observer.trapezoidal import DEFAULT_ACCELERATION_TOL
     from vehicle.maneuver import load_maneuver
     from vehicle.parameters import load_parameters
 
@@ -133,11 +137,15 @@ def test_an_observers_first_correction_at_its_observed_contraction_keeps_it_on_t
         return (np.array([e.z for e in estimates]), np.array([e.w for e in estimates]),
                 np.array([e.newton_iterations for e in estimates]))
 
-    z, w, iterations = run()
+    z, w, iterations = run(acceleration_tol=DEFAULT_ACCELERATION_TOL)
     z_exact, w_exact, _ = run(acceleration_tol=1e-8)
     assert np.abs(z - z_exact).max() < 5e-9
     assert np.abs(w - w_exact).max() < 5e-6
     assert iterations[500:].mean() < 1.2
+    z_theta, w_theta, iterations_theta = run()
+    assert np.abs(z_theta - z_exact).max() < 1e-6
+    assert np.abs(w_theta - w_exact).max() < 1e-4
+    assert iterations_theta[500:].mean() < 1.05
 
 
 def _trapezoidal_sequence(acceleration, dt: float, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

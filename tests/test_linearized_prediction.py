@@ -86,9 +86,12 @@ def test_the_esc_observer_steps_in_fewer_newton_iterations_with_the_linearized_p
     """The esc set's discrete updates (every 10 ms) kick the wheel spins' fast modes; on the
     model's own trajectory over 1 s of the maneuver, the steps from 0.3 s on take under
     1.5 Newton iterations each with the linearized prediction (the default for discrete
-    measurements) and over 1.8 with the extrapolated one (measured: 1.41 and 2.25)."""
+    measurements) and over 1.8 with the extrapolated one (measured: 1.41 and 2.25), both
+    solved to the model's Newton tolerance, 1e-4 (at the observer's default from Theta,
+    9.5e-3, fewer corrections reach it: 1.05 and 1.44)."""
     from observer.car.observe import car_measurements, observe_car
     from observer.car.simulate import simulate_model
+    from observer.trapezoidal import DEFAULT_ACCELERATION_TOL
     from studies.sensor_sets_runs import OBSERVER_OPTIONS
     from vehicle.maneuver import load_maneuver
     from vehicle.parameters import load_parameters
@@ -100,6 +103,6 @@ def test_the_esc_observer_steps_in_fewer_newton_iterations_with_the_linearized_p
     per_step = {}
     for prediction in ("linearized", "extrapolated"):
         run = observe_car(params, maneuver, truth, "esc", meas, std_every=10**9, prediction=prediction,
-                          **OBSERVER_OPTIONS["esc"])
+                          acceleration_tol=DEFAULT_ACCELERATION_TOL, **OBSERVER_OPTIONS["esc"])
         per_step[prediction] = run.newton_iterations[300:].mean()
     assert per_step["linearized"] < 1.5 < 1.8 < per_step["extrapolated"], per_step

@@ -78,6 +78,7 @@ from observer.filters.filter_interface import (
 )
 from observer.filters.coordinate_update_kernel import DONE, coordinate_update, model_step_update
 from observer.filters.gated_measurement_kernel import gated_discrete_measurement, gated_measurement
+from observer.filters.newton_tolerance import process_noise_acceleration_tol
 from observer.filters.riccati import (
     LyapunovTransition, check_covariance, check_positive_semidefinite, kalman_gain, riccati_step,
 )
@@ -99,7 +100,7 @@ from observer.sensors.measurement import (
     MeasurementPoint, Sensor, StackedMeasurement, check_sample, sensor_table, stack_measurement,
 )
 from observer.trapezoidal import (
-    DEFAULT_ACCELERATION_TOL, DISCRETE_OBSERVER_CONTRACTION_FLOOR, OBSERVER_CONTRACTION_FLOOR, Correction,
+    DISCRETE_OBSERVER_CONTRACTION_FLOOR, OBSERVER_CONTRACTION_FLOOR, Correction,
     NewtonError, Prediction, StepResult, StepStart, extrapolated_dw_step, first_contraction, two_size_step,
 )
 
@@ -164,7 +165,9 @@ class EKFObserver:
     acceleration_tol, max_iter
         Newton-Raphson tolerance on the leftover in the accelerations (see
         :func:`observer.trapezoidal.position_tolerance`) and iteration limit per try.
-        The limit is a cap, not a cost: a step converges in 1-3 iterations, but after a
+        None (default): a thousandth of the acceleration Theta's velocity block admits per
+        step, at least the model's 1e-4 (:mod:`observer.filters.newton_tolerance`; 9.5e-3
+        on the car). The limit is a cap, not a cost: a step converges in 1-3 iterations, but after a
         jump in the sensors at standstill (a 1 mrad yaw outlier) the tires sit on the
         friction ellipse's kink, where the refreshed tangent makes Newton cycle and only
         the stale one converges, linearly, in about 17 iterations; from a start 1 m/s too
@@ -265,7 +268,7 @@ class EKFObserver:
     xi: np.ndarray | None
     p0: np.ndarray
     t0: float = 0.0
-    acceleration_tol: float = DEFAULT_ACCELERATION_TOL
+    acceleration_tol: float | None = None
     max_iter: int = 60
     fd_step: float = 1e-7
     jacobian: str = "finite-difference"
@@ -311,7 +314,8 @@ class EKFObserver:
         if not (1 <= self.refresh_spread <= self.refresh_every):
             raise ValueError(f"refresh_spread = {self.refresh_spread!r} must be between 1 and "
                              f"refresh_every = {self.refresh_every!r} (a refresh ends before the next begins)")
-        if not (np.isfinite(self.acceleration_tol) and self.acceleration_tol > 0.0):
+        if self.acceleration_tol is not None and not (np.isfinite(self.acceleration_tol)
+                                                      and self.acceleration_tol > 0.0):
             raise ValueError(f"acceleration_tol = {self.acceleration_tol!r} must be positive")
         for name in ("max_correction_rate", "max_correction_acceleration"):
             value = getattr(self, name)
@@ -325,6 +329,8 @@ class EKFObserver:
         self._bias_index = bias_index
         self.theta = la.block_diag(check_covariance("Theta", self.theta, 2 * ni, semidefinite=True), bias_theta)
         self.p = la.block_diag(check_covariance("P0", self.p0, 2 * ni, semidefinite=True), bias_p0)
+        if self.acceleration_tol is None:
+            self.acceleration_tol = process_noise_acceleration_tol(np.diag(self.theta)[self.layout.w], self.dt)
         self.b = np.zeros(len(bias_index))
         self._needs_accelerations = any(s.level >= 2 for s in self.sensors.values())
         q0 = self.kinematics.system.coordinates.initial_vector()
