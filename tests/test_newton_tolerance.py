@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from observer.filters.ekf import EKFObserver
+from observer.filters.unscented import UnscentedObserver
 from observer.filters.newton_tolerance import SHARE_OF_PROCESS_NOISE, process_noise_acceleration_tol
 from observer.integrator import TrapezoidalIntegrator
 from observer.natural.mechanisms import four_bar
@@ -41,6 +42,16 @@ def test_the_observer_takes_it_from_theta_unless_given_one():
     assert _observer(acceleration_tol=1e-7).acceleration_tol == 1e-7
     with pytest.raises(ValueError, match=r"acceleration_tol = -1\.0"):
         _observer(acceleration_tol=-1.0)
+
+
+@pytest.mark.parametrize("tol, expected", [(None, 1e-3 * np.sqrt(1e-2 / DT)), (1e-7, 1e-7)])
+def test_the_unscented_filter_takes_the_same_rule(tol, expected):
+    ukf = UnscentedObserver(four_bar().kinematics, np.array([THETA0]), np.array([0.0]), DT, theta=FOUR_BAR_THETA,
+                            xi=np.array([[1e-6 * DT]]), p0=np.diag([1e-4, 1e-2]), acceleration_tol=tol)
+    assert ukf.acceleration_tol == pytest.approx(expected, rel=1e-15)
+    with pytest.raises(ValueError, match=r"acceleration_tol = 0\.0"):
+        UnscentedObserver(four_bar().kinematics, np.array([THETA0]), np.array([0.0]), DT, theta=FOUR_BAR_THETA,
+                          xi=np.array([[1e-6 * DT]]), p0=np.diag([1e-4, 1e-2]), acceleration_tol=0.0)
 
 
 def test_on_noisy_samples_it_moves_the_estimate_by_a_small_part_of_its_standard_deviation():

@@ -17,6 +17,10 @@ filter can keep; :func:`process_noise_acceleration_tol` stops at::
 (the smallest over the velocity states, so the best-known velocity sets it; a zero
 variance, a velocity known exactly, leaves the model's tolerance).
 
+Both filters take it by default (:class:`~observer.filters.ekf.EKFObserver`,
+:class:`~observer.filters.unscented.UnscentedObserver`, whose sigma points step with the
+same Theta); ``acceleration_tol=`` overrides it.
+
 On the car (Theta's velocities 0.3 per sqrt(s), dt = 1 ms: ``a_theta = 9.5``, tolerance
 9.5e-3) the noise of the paper's channels makes every step's first Newton correction
 about 5e6 tolerances of 1e-4 in size, from which the modified Newton contracts by about

@@ -85,6 +85,7 @@ from observer.compiled_trapezoidal import step_function
 from observer.filters.filter_interface import (
     Estimate, InnovationGate, MeasurementError, check_time, find_blas_libraries, innovation, one_blas_thread,
 )
+from observer.filters.newton_tolerance import process_noise_acceleration_tol
 from observer.filters.riccati import CovarianceError, check_covariance
 from observer.filters.state_layout import StateLayout
 from observer.natural.matrix_r import KinematicState, MatrixR, PositionProblemError
@@ -93,9 +94,7 @@ from observer.sensors.kinds import CoordinateSensor, coordinate_sensor
 from observer.sensors.measurement import (
     MeasurementPoint, Sensor, check_sample, sensor_output, sensor_table,
 )
-from observer.trapezoidal import (
-    DEFAULT_ACCELERATION_TOL, Correction, NewtonError, StepStart, TangentBlocks,
-)
+from observer.trapezoidal import Correction, NewtonError, StepStart, TangentBlocks
 
 
 class SigmaPointError(NewtonError):
@@ -171,7 +170,8 @@ class UnscentedObserver:
         the distribution (2 is optimal for a Gaussian) and secondary scaling.
     acceleration_tol, max_iter, fd_step
         Newton tolerance on the accelerations, iteration limit and force-difference step
-        of the sigma-point steps (:func:`~observer.trapezoidal.trapezoidal_step`).
+        of the sigma-point steps (:func:`~observer.trapezoidal.trapezoidal_step`). None
+        (default): from Theta, as the EKF's (:mod:`observer.filters.newton_tolerance`).
     gate
         Per-channel chi-square gate on the innovation ``y - y-`` with the unscented S.
     names
@@ -200,7 +200,7 @@ class UnscentedObserver:
     alpha: float = 1.0
     beta: float = 2.0
     kappa: float = 0.0
-    acceleration_tol: float = DEFAULT_ACCELERATION_TOL
+    acceleration_tol: float | None = None
     max_iter: int = 60
     fd_step: float = 1e-7
     gate: InnovationGate = InnovationGate()
@@ -222,6 +222,10 @@ class UnscentedObserver:
         if not (self.layout.size + self.kappa > 0.0 and np.isfinite(self.beta)):
             raise ValueError(f"kappa = {self.kappa!r} must exceed -2 n_i = {-self.layout.size}; beta = {self.beta!r}")
         self.theta = check_covariance("Theta", self.theta, self.layout.size, semidefinite=True)
+        if self.acceleration_tol is None:
+            self.acceleration_tol = process_noise_acceleration_tol(np.diag(self.theta)[self.layout.w], self.dt)
+        if not (np.isfinite(self.acceleration_tol) and self.acceleration_tol > 0.0):
+            raise ValueError(f"acceleration_tol = {self.acceleration_tol!r} must be positive")
         self.p0 = check_covariance("P0", self.p0, self.layout.size)
         if (self.xi is None) == (self.sensors is None):
             raise ValueError("give either xi (the paper's sensors h = z) or sensors, not both or neither")
