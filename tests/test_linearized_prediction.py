@@ -87,8 +87,8 @@ def test_the_esc_observer_steps_in_fewer_newton_iterations_with_the_linearized_p
     model's own trajectory over 1 s of the maneuver, the steps from 0.3 s on take under
     1.5 Newton iterations each with the linearized prediction (the default for discrete
     measurements) and over 1.8 with the extrapolated one (measured: 1.41 and 2.25), both
-    solved to the model's Newton tolerance, 1e-4 (at the observer's default from Theta,
-    9.5e-3, fewer corrections reach it: 1.05 and 1.44)."""
+    solved to the model's Newton tolerance, 1e-4 (the discrete observer's default; at
+    9.5e-3, the continuous one's from Theta, fewer corrections reach it: 1.05 and 1.44)."""
     from observer.car.observe import car_measurements, observe_car
     from observer.car.simulate import simulate_model
     from observer.trapezoidal import DEFAULT_ACCELERATION_TOL

@@ -40,6 +40,7 @@ def _observer(**kw) -> EKFObserver:
 def test_the_observer_takes_it_from_theta_unless_given_one():
     assert _observer().acceleration_tol == pytest.approx(1e-3 * np.sqrt(1e-2 / DT))
     assert _observer(acceleration_tol=1e-7).acceleration_tol == 1e-7
+    assert _observer(measurement="discrete").acceleration_tol == DEFAULT_ACCELERATION_TOL   # open loop between samples
     with pytest.raises(ValueError, match=r"acceleration_tol = -1\.0"):
         _observer(acceleration_tol=-1.0)
 

@@ -100,7 +100,7 @@ from observer.sensors.measurement import (
     MeasurementPoint, Sensor, StackedMeasurement, check_sample, sensor_table, stack_measurement,
 )
 from observer.trapezoidal import (
-    DISCRETE_OBSERVER_CONTRACTION_FLOOR, OBSERVER_CONTRACTION_FLOOR, Correction,
+    DEFAULT_ACCELERATION_TOL, DISCRETE_OBSERVER_CONTRACTION_FLOOR, OBSERVER_CONTRACTION_FLOOR, Correction,
     NewtonError, Prediction, StepResult, StepStart, extrapolated_dw_step, first_contraction, two_size_step,
 )
 
@@ -165,9 +165,11 @@ class EKFObserver:
     acceleration_tol, max_iter
         Newton-Raphson tolerance on the leftover in the accelerations (see
         :func:`observer.trapezoidal.position_tolerance`) and iteration limit per try.
-        None (default): a thousandth of the acceleration Theta's velocity block admits per
-        step, at least the model's 1e-4 (:mod:`observer.filters.newton_tolerance`; 9.5e-3
-        on the car). The limit is a cap, not a cost: a step converges in 1-3 iterations, but after a
+        None (default): for continuous measurements a thousandth of the acceleration
+        Theta's velocity block admits per step, at least the model's 1e-4
+        (:mod:`observer.filters.newton_tolerance`; 9.5e-3 on the car); for discrete ones the
+        model's 1e-4 (on the esc set 9.5e-3 made the roll error larger on each of 5 seeds).
+        The limit is a cap, not a cost: a step converges in 1-3 iterations, but after a
         jump in the sensors at standstill (a 1 mrad yaw outlier) the tires sit on the
         friction ellipse's kink, where the refreshed tangent makes Newton cycle and only
         the stale one converges, linearly, in about 17 iterations; from a start 1 m/s too
@@ -329,8 +331,9 @@ class EKFObserver:
         self._bias_index = bias_index
         self.theta = la.block_diag(check_covariance("Theta", self.theta, 2 * ni, semidefinite=True), bias_theta)
         self.p = la.block_diag(check_covariance("P0", self.p0, 2 * ni, semidefinite=True), bias_p0)
-        if self.acceleration_tol is None:
-            self.acceleration_tol = process_noise_acceleration_tol(np.diag(self.theta)[self.layout.w], self.dt)
+        if self.acceleration_tol is None:      # from Theta where a sample corrects every step
+            self.acceleration_tol = (process_noise_acceleration_tol(np.diag(self.theta)[self.layout.w], self.dt)
+                                     if self.measurement == "continuous" else DEFAULT_ACCELERATION_TOL)
         self.b = np.zeros(len(bias_index))
         self._needs_accelerations = any(s.level >= 2 for s in self.sensors.values())
         q0 = self.kinematics.system.coordinates.initial_vector()

@@ -17,9 +17,10 @@ filter can keep; :func:`process_noise_acceleration_tol` stops at::
 (the smallest over the velocity states, so the best-known velocity sets it; a zero
 variance, a velocity known exactly, leaves the model's tolerance).
 
-Both filters take it by default (:class:`~observer.filters.ekf.EKFObserver`,
-:class:`~observer.filters.unscented.UnscentedObserver`, whose sigma points step with the
-same Theta); ``acceleration_tol=`` overrides it.
+The continuous EKF (:class:`~observer.filters.ekf.EKFObserver`, the paper's) and the UKF
+(:class:`~observer.filters.unscented.UnscentedObserver`, whose sigma points step with the
+same Theta) take it by default; the EKF of discrete measurements keeps the model's 1e-4
+(below); ``acceleration_tol=`` overrides either.
 
 On the car (Theta's velocities 0.3 per sqrt(s), dt = 1 ms: ``a_theta = 9.5``, tolerance
 9.5e-3) the noise of the paper's channels makes every step's first Newton correction
@@ -33,10 +34,12 @@ against this tolerance:
   the RMS errors of the Fig. 4 quantities against the prototype equal to 4 digits (at
   1e-2, two noise seeds; the seed-to-seed spread is 2-4 %);
 * the prototype's exact channels: 1.203 -> 1.004, CPU 0.961, the errors equal to 4 digits;
-* the ``esc`` set: 1.502 -> 1.117, CPU 0.947; its errors (sideslip, speed, roll, yaw
-  rate, two seeds at 1e-2) moved by -10 % to +5 %, both ways, within the spread of its
-  seeds (a factor 2-3): its heading is not observable, and any change of a step makes its
-  dead reckoning part.
+* the UKF on the car (``studies.filter_comparison``, the first 0.3 s): 44.8 -> 27.0 ms of
+  CPU per step, its errors equal to the digits shown;
+* the ``esc`` set (the EKF of discrete measurements): 1.502 -> 1.117, CPU 0.947, but its
+  roll error grew on each of the 5 seeds of ``studies.sensor_sets`` (iso3888: +0.6 % to
+  +8.5 %) and its yaw-rate error on each (+0.5 % to +6 %, and +47 % on one seed): so the
+  discrete observer keeps the model's tolerance.
 """
 
 from __future__ import annotations
