@@ -21,7 +21,7 @@ def test_the_tolerance_is_a_share_of_the_acceleration_the_process_noise_admits_p
     assert SHARE_OF_PROCESS_NOISE == 1e-3
     # the best-known velocity sets it
     assert process_noise_acceleration_tol(np.array([0.09, 0.0009]), 1e-3) == pytest.approx(1e-3 * np.sqrt(0.9))
-    # it halves the step, it grows by sqrt(2)
+    # halving the step multiplies it by sqrt(2)
     assert (process_noise_acceleration_tol(np.full(3, 0.09), 5e-4)
             == pytest.approx(np.sqrt(2.0) * process_noise_acceleration_tol(np.full(3, 0.09), 1e-3)))
 
@@ -40,7 +40,7 @@ def _observer(**kw) -> EKFObserver:
 def test_the_observer_takes_it_from_theta_unless_given_one():
     assert _observer().acceleration_tol == pytest.approx(1e-3 * np.sqrt(1e-2 / DT))
     assert _observer(acceleration_tol=1e-7).acceleration_tol == 1e-7
-    assert _observer(measurement="discrete").acceleration_tol == DEFAULT_ACCELERATION_TOL   # open loop between samples
+    assert _observer(measurement="discrete").acceleration_tol == DEFAULT_ACCELERATION_TOL   # see ekf.EKFObserver
     with pytest.raises(ValueError, match=r"acceleration_tol = -1\.0"):
         _observer(acceleration_tol=-1.0)
 
