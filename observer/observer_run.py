@@ -55,6 +55,7 @@ class ObserverRun:
     virtual_std: dict[str, np.ndarray] = field(default_factory=dict)   # name -> (M,) or (M, k)
     motion: Any = None                                                 # a VehicleRun of the estimate, if recorded
     update_wall_time_s: np.ndarray | None = None                       # (N,) latency of each update, NaN at the start
+    deferred_wall_time_s: np.ndarray | None = None                     # (N,) its deferred work after it (run_deferred)
 
     def __post_init__(self) -> None:
         n = len(self.time)
@@ -194,9 +195,13 @@ def run_observer(
     channel_names
         Columns of the innovations (default: every channel of ``observer.sensors``).
 
+    After ``on_update``, the loop makes the work the update left for later
+    (``observer.run_deferred()``, as an online loop does before the next sample).
+
     The run's ``cpu_time_s`` and ``wall_time_s`` are those of the updates with their
-    samples and inputs (what an online user pays), not of the recording or ``on_update``;
-    ``update_wall_time_s`` holds each update's wall-clock time (its latency).
+    samples and inputs and of their deferred work (what an online user pays), not of the
+    recording or ``on_update``; ``update_wall_time_s`` holds each update's wall-clock time
+    (its latency: sample in, estimate out), ``deferred_wall_time_s`` that of its deferred work.
     """
     times = np.asarray(times, dtype=float)
     if channel_names is None:
@@ -204,7 +209,7 @@ def run_observer(
     rec = _Collector(tuple(channel_names), len(times), len(observer.z), observer.p.shape[0])
     rec.start(float(times[0]), observer.z, observer.w, observer.p)
     cpu = 0.0     # timed: the samples, inputs and updates, not the recording
-    latency = np.full(len(times), np.nan)
+    latency, deferred = np.full(len(times), np.nan), np.full(len(times), np.nan)
     for k in range(1, len(times)):
         cpu0, wall0 = _time.process_time(), _time.perf_counter()
         est = observer.update(float(times[k]), samples(k), None if inputs is None else inputs(k))
@@ -212,9 +217,13 @@ def run_observer(
         rec.add(k, est)
         if on_update is not None:
             on_update(k, est)
+        cpu0, wall0 = _time.process_time(), _time.perf_counter()
+        observer.run_deferred()
+        cpu, deferred[k] = cpu + _time.process_time() - cpu0, _time.perf_counter() - wall0
     return ObserverRun(**rec.rows, channel_names=tuple(channel_names), notes=tuple(rec.notes),
-                       counters=dict(observer.counters), cpu_time_s=cpu, wall_time_s=float(np.sum(latency[1:])),
-                       update_wall_time_s=latency)
+                       counters=dict(observer.counters), cpu_time_s=cpu,
+                       wall_time_s=float(np.sum(latency[1:]) + np.sum(deferred[1:])),
+                       update_wall_time_s=latency, deferred_wall_time_s=deferred)
 
 
 def samples_from_arrays(values: Mapping[str, np.ndarray], sampled: Mapping[str, np.ndarray] | None = None,

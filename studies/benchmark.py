@@ -20,10 +20,13 @@ Newton-Raphson starts farther from its solution.
 
 Online latency: each observer fed one sample at a time, as from a live sensor stream, over
 the whole maneuver (``--observer-t-end`` to shorten both observers' runs); the wall-clock time of each update
-gives its median, 90th and 99th percentiles and maximum, the share of updates that miss
+(sample in, estimate out) gives its median, 90th and 99th percentiles and maximum, the share of updates that miss
 the ``dt`` deadline, and the cost of the updates that complete a refresh of the
 linearization (A, Eq. 9, and its P flow; its forward differences are spread over the
-updates before, ``EKFObserver.refresh_spread``).
+updates before, ``EKFObserver.refresh_spread``). After each update the loop makes the work
+the update left for after its estimate (``EKFObserver.run_deferred``: the refresh's part),
+as an online loop does before the next sample; the ``period_*`` figures are those of an
+update with its deferred work, the load of one sample period. CPU times include both.
 
 Start-up: the time of a fresh process that builds the car and runs a few model steps and
 observer updates, with an empty compilation cache (cold: numba compiles every kernel) and
@@ -107,15 +110,25 @@ def _profile(run) -> str:
     return out.getvalue()
 
 
-def latency_stats(latency: np.ndarray, refreshed: np.ndarray | None, dt: float) -> dict:
+def latency_stats(latency: np.ndarray, refreshed: np.ndarray | None, dt: float,
+                  deferred: np.ndarray | None = None) -> dict:
     """Median, percentiles, maximum and the share over the deadline ``dt`` of per-update
-    latencies (s); with ``refreshed``, the same for the updates that refreshed the linearization."""
+    latencies (s); with ``refreshed``, the same for the updates that refreshed the linearization;
+    with ``deferred`` (each update's deferred work, ``run_deferred``), the ``period_*`` figures
+    of an update and its deferred work together: the load of one sample period."""
     out = {
         "updates": int(latency.size), "dt_s": dt,
         "median_s": float(np.median(latency)), "p90_s": float(np.percentile(latency, 90)),
         "p99_s": float(np.percentile(latency, 99)), "max_s": float(latency.max()),
         "mean_s": float(latency.mean()), "fraction_over_dt": float(np.mean(latency > dt)),
     }
+    if deferred is not None:
+        period = latency + deferred
+        out.update({
+            "deferred_median_s": float(np.median(deferred)), "deferred_max_s": float(deferred.max()),
+            "period_median_s": float(np.median(period)), "period_p99_s": float(np.percentile(period, 99)),
+            "period_max_s": float(period.max()), "period_fraction_over_dt": float(np.mean(period > dt)),
+        })
     if refreshed is not None:
         out.update({
             "refreshing_updates": int(refreshed.sum()),
@@ -123,6 +136,8 @@ def latency_stats(latency: np.ndarray, refreshed: np.ndarray | None, dt: float) 
             "median_other_s": float(np.median(latency[~refreshed])),
             "share_of_time_in_refreshing_updates": float(latency[refreshed].sum() / latency.sum()),
         })
+        if deferred is not None and refreshed.any():
+            out["median_refreshing_period_s"] = float(np.median((latency + deferred)[refreshed]))
     return out
 
 
@@ -130,18 +145,24 @@ def paper_observer_run(params, maneuver, measurements: VehicleRun) -> dict:
     """The paper's observer fed one sample at a time (the online use): each update's CPU and
     wall-clock time, which updates refreshed the linearization, and the Newton iterations."""
     steps = len(measurements.time) - 1
-    latency, cpu, refreshed = np.empty(steps), np.empty(steps), np.zeros(steps, dtype=bool)
+    latency, deferred, cpu = np.zeros(steps), np.zeros(steps), np.zeros(steps)
+    refreshed = np.zeros(steps, dtype=bool)
+    clock, cpu_clock = time.perf_counter, time.process_time
     with threadpool_limits(limits=1, user_api="blas"):
         _, obs = car_observer(params, maneuver, measurements.dt, float(measurements.time[0]))
         for k in range(steps):
             before = obs.counters["tangent_evaluations"]
-            start, start_cpu = time.perf_counter(), time.process_time()
+            start, start_cpu = clock(), cpu_clock()
             obs.update(float(measurements.time[k + 1]), measurements.channels[k + 1])
-            latency[k], cpu[k] = time.perf_counter() - start, time.process_time() - start_cpu
+            latency[k], cpu[k] = clock() - start, cpu_clock() - start_cpu
+            # the estimate is out: the update's deferred work, in the time before the next sample
+            start, start_cpu = clock(), cpu_clock()
+            obs.run_deferred()
+            deferred[k], cpu[k] = clock() - start, cpu[k] + cpu_clock() - start_cpu
             refreshed[k] = obs.counters["tangent_evaluations"] > before
-    return {"latency_s": latency, "refreshed": refreshed, "cpu_time_s": float(cpu.sum()),
+    return {"latency_s": latency, "deferred_s": deferred, "refreshed": refreshed, "cpu_time_s": float(cpu.sum()),
             "newton_iterations": obs.counters["newton_iterations"],
-            "stats": latency_stats(latency, refreshed, measurements.dt)}
+            "stats": latency_stats(latency, refreshed, measurements.dt, deferred)}
 
 
 def noisy_paper_channels(measurements: VehicleRun, seed: int) -> VehicleRun:
@@ -162,9 +183,10 @@ def esc_observer_run(params, maneuver, truth: VehicleRun, seed: int) -> dict:
 
     meas = car_measurements(params, truth, ("accelerometer", "gyro", "wheel_speed"), np.random.default_rng(seed))
     run = observe_car(params, maneuver, truth, "esc", meas, std_every=10**9, **OBSERVER_OPTIONS["esc"])
-    latency = run.update_wall_time_s[1:]
-    return {"latency_s": latency, "cpu_time_s": run.cpu_time_s, "newton_iterations": run.counters["newton_iterations"],
-            "stats": latency_stats(latency, None, truth.dt)}
+    latency, deferred = run.update_wall_time_s[1:], run.deferred_wall_time_s[1:]
+    return {"latency_s": latency, "deferred_s": deferred, "cpu_time_s": run.cpu_time_s,
+            "newton_iterations": run.counters["newton_iterations"],
+            "stats": latency_stats(latency, None, truth.dt, deferred)}
 
 
 #: what the start-up measurement runs in a fresh process (the warm-up process's work,
@@ -216,7 +238,7 @@ def _latency_figure(paper: dict, noisy: dict, esc: dict, dt: float, path: Path) 
         ax.set_yscale("log")
         ax.set_ylabel("updates")
         ax.legend(fontsize=7)
-    axes[2].set_xlabel("wall-clock time of one update(t, y, u) (ms, shared machine)")
+    axes[2].set_xlabel("wall-clock time of one update(t, y, u), sample in to estimate out (ms, shared machine)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -320,7 +342,8 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
 
     def latency_line(name: str, lat: dict) -> str:
         return (f"| {name} | {1e3 * lat['median_s']:.3f} | {1e3 * lat['p90_s']:.3f} | {1e3 * lat['p99_s']:.3f} | "
-                f"{1e3 * lat['max_s']:.2f} | {100 * lat['fraction_over_dt']:.2f} % |")
+                f"{1e3 * lat['max_s']:.2f} | {100 * lat['fraction_over_dt']:.2f} % | {1e3 * lat['period_p99_s']:.3f} | "
+                f"{1e3 * lat['period_max_s']:.2f} | {100 * lat['period_fraction_over_dt']:.2f} % |")
 
     table_lines = [
         f"| run | CPU time (s), median of {args.repeats} | Newton iterations | per step | CPU / simulated time |",
@@ -341,17 +364,20 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         f"{med['ratio_observer_to_model']:.2f} (paper: 4.75).",
         "",
         f"Online latency, one sample at a time over {obs_t:g} s (wall clock, ms, medians of {args.repeats} runs; "
-        f"deadline dt = {1e3 * args.dt:g} ms):",
+        f"deadline dt = {1e3 * args.dt:g} ms): an update's, sample in to estimate out, and a period's, the update "
+        "with the work it leaves for after its estimate (`run_deferred`: a part of the refresh of the linearization):",
         "",
-        "| observer | median | 90 % | 99 % | max | updates over dt |",
-        "|---|---|---|---|---|---|",
+        "| observer | median | 90 % | 99 % | max | updates over dt | period 99 % | period max | periods over dt |",
+        "|---|---|---|---|---|---|---|---|---|",
         latency_line("paper's 14 sensors", lmed),
         latency_line("paper's 14 sensors, noisy samples", nlmed),
         latency_line("esc set", elmed),
         "",
-        f"Paper observer: the {lmed['refreshing_updates']:.0f} updates that complete a refresh of the linearization take "
-        f"{1e3 * lmed.get('median_refreshing_s', float('nan')):.2f} ms (others {1e3 * lmed['median_other_s']:.3f} ms), "
-        f"{100 * lmed['share_of_time_in_refreshing_updates']:.0f} % of the time.",
+        f"Paper observer: the {lmed['refreshing_updates']:.0f} updates whose deferred work completes a refresh of the "
+        f"linearization take {1e3 * lmed.get('median_refreshing_s', float('nan')):.2f} ms (others "
+        f"{1e3 * lmed['median_other_s']:.3f} ms), {100 * lmed['share_of_time_in_refreshing_updates']:.0f} % of the "
+        f"updates' time; with that work their periods take {1e3 * lmed['median_refreshing_period_s']:.2f} ms, and "
+        f"the deferred work of any update {1e3 * lmed['deferred_max_s']:.2f} ms at most.",
         "",
         f"Observer formulations over the first {args.formulation_t_end:g} s: 2 n_i / n_i CPU time "
         f"{fmed['ratio_two_n_i_to_n_i']:.2f} (median), Newton iterations {fmed['two_n_i_newton_iterations']:.0f} "

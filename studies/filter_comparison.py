@@ -117,6 +117,7 @@ def run_filter(name: str, observer, times: np.ndarray, samples: np.ndarray) -> T
         try:
             for k in range(steps):
                 est = observer.update(float(times[k]), samples[k])
+                observer.run_deferred()      # the update's deferred work, as an online loop makes it
                 z[k], w[k] = est.z, est.w
         except (NewtonError, PositionProblemError, np.linalg.LinAlgError) as exc:
             raise SimulationError(f"{name} failed: {exc}") from exc

@@ -148,6 +148,10 @@ def test_the_observer_run_keeps_innovations_and_nis_where_samples_came():
     assert np.array_equal(np.flatnonzero(has_vel), np.arange(10, n, 10))
     assert np.all(run.nis_dof[1:] == 1 + has_vel[1:]) and np.all(np.isfinite(run.nis[1:]))
     assert run.z.shape == (n, 1) and run.state_std.shape == (n, 2)
+    # each update's latency and the time of the work it left for after its estimate
+    for times_s in (run.update_wall_time_s, run.deferred_wall_time_s):
+        assert np.isnan(times_s[0]) and np.all(times_s[1:] >= 0.0)
+    assert run.wall_time_s == pytest.approx(np.sum(run.update_wall_time_s[1:]) + np.sum(run.deferred_wall_time_s[1:]))
     c = run.consistency()
     assert 0.2 < c["mean_nis_per_dof"] < 5.0 and c["rejected_samples"] == 0
 

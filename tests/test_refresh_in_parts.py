@@ -1,5 +1,6 @@
-"""The EKF's refresh of A spread over updates: which columns each part takes, and that the
-car's observer assembles A from the columns at each part's own state."""
+"""The EKF's refresh of A spread over updates: which columns each part takes, that the
+car's observer assembles A from the columns at each part's own state, and that each part is
+left for after its update's estimate without changing any estimate."""
 
 import numpy as np
 import pytest
@@ -60,6 +61,7 @@ def car_run():
     blocks_before, mbar, evaluations, single = None, None, {}, {}
     for k in range(1, 48):
         obs.update(k * 1e-3, y0)
+        obs.run_deferred()           # the update's refresh part, after its estimate (the online loop)
         evaluations[k] = obs.counters["tangent_evaluations"]
         if k == 19:
             blocks_before = obs._blocks
@@ -95,3 +97,27 @@ def test_a_spread_refresh_is_close_to_one_at_a_single_state(car_run):
     w = obs.layout.w
     change_over_interval = np.linalg.norm(single[47].a[w] - single[27].a[w])
     assert np.linalg.norm(spread.a[w] - single[27].a[w]) < 0.5 * change_over_interval
+
+
+def test_each_refresh_part_is_left_for_after_the_estimate_and_changes_no_estimate():
+    """A refresh every 10 steps in 4 parts: the update at which a part falls leaves it to
+    ``run_deferred`` (so that the update's latency leaves it out), which makes it once; an
+    observer whose loop never calls ``run_deferred`` makes each part at its next update
+    instead. The estimates, P and the work counted are the same to the last bit."""
+    params, maneuver = load_parameters(variant="model"), load_maneuver()
+    _, online = car_observer(params, maneuver, 1e-3, refresh_every=10, refresh_spread=4)
+    _, plain = car_observer(params, maneuver, 1e-3, refresh_every=10, refresh_spread=4)
+    rng = np.random.default_rng(3)
+    y0 = online.state.q[online.kinematics.iz]
+    left = []
+    for k in range(1, 34):      # the last update leaves the last part of the third refresh
+        y = y0 + 1e-4 * rng.normal(size=y0.size)       # samples that move the estimate
+        a, b = online.update(k * 1e-3, y), plain.update(k * 1e-3, y)
+        left.append(online.run_deferred())
+        assert online.run_deferred() is False          # made once
+        for x, x_plain in ((a.z, b.z), (a.w, b.w), (a.p, b.p), (online.dw, plain.dw)):
+            np.testing.assert_array_equal(x, x_plain)
+    assert [k for k, made in enumerate(left, 1) if made] == [k + d for k in (10, 20, 30) for d in range(4)]
+    assert plain.run_deferred()                        # the last part is still due where nobody asked
+    assert online.counters == plain.counters
+    assert online.counters["tangent_evaluations"] == plain.counters["tangent_evaluations"] == 1 + 3

@@ -180,6 +180,7 @@ def test_missing_sample_is_a_predict_only_step(truth):
     np.testing.assert_array_equal(est.p, obs.filter.P_prior)   # the prediction, not updated
     assert obs.counters["predict_only_steps"] == 1 and obs.counters["steps"] == 2
     assert obs.t == t2 and np.all(np.isfinite(est.z))
+    assert obs.run_deferred() is False     # the UKF leaves no work for after its estimate
 
 
 @pytest.mark.parametrize("t_offset, y, message", [

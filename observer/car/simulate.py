@@ -281,6 +281,7 @@ def simulate_observer(
             for k in range(1, steps + 1):
                 cpu0, wall0 = time.process_time(), time.perf_counter()
                 obs.update(float(measurements.time[k]), measurements.channels[k])
+                obs.run_deferred()       # the update's deferred work, as an online loop makes it
                 cpu, wall = cpu + time.process_time() - cpu0, wall + time.perf_counter() - wall0
                 rec.record(obs.state, obs.z, obs.dw)
         except (NewtonError, PositionProblemError, np.linalg.LinAlgError, InputError) as exc:

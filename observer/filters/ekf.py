@@ -25,6 +25,13 @@ with the state matrix A, Eq. (9), by forward differences of f through the kinema
 ``refresh_every`` steps, its work spread over ``refresh_spread`` updates
 (:mod:`observer.filters.refresh_in_parts`); the tangent of Eq. (20) is built from the same blocks.
 
+Deferred work: the part of a refresh due at an update is made after its estimate is out,
+by :meth:`EKFObserver.run_deferred` (an online loop calls it once it has passed the
+estimate on, in the time left before the next sample), or else at the start of the next
+update. Either way the part is computed at the same state and is in place before the next
+step, so the estimates are the same to the last bit; only the latency of the update
+(sample in, estimate out) differs.
+
 :class:`TwoSizeObserver` is the formulation of the paper's earlier works: the trapezoidal
 rule on both sets of Eq. (13), a Newton-Raphson of size 2 n_i. It gives the same
 estimates; it exists to show that, and what the reduction to n_i saves.
@@ -348,6 +355,7 @@ class EKFObserver:
         self._newton_rate: float | None = None   # the last contraction Newton observed (first_theta of the next)
         self._refresh: RefreshInParts | None = None      # a periodic refresh under way
         self._part_deferred = False       # the last update's refresh part went to this one
+        self._deferred_part: KinematicState | None = None    # the state of the part run_deferred makes
         self._blocks = self._linearization(self.state)
         self._coordinates = _coordinate_sensors(self.sensors) if (
             self._one_call_update and isinstance(self.kinematics, CompiledMatrixR) and self.measurement == "continuous"
@@ -469,11 +477,33 @@ class EKFObserver:
         check_time(t, self.t, self.dt)
         sample = check_sample(y, self.sensors, t)
         with one_blas_thread():
+            if self._deferred_part is not None:    # not made since the last update: made now, before the step
+                self._make_deferred_part()
             if self.set_inputs is not None:
                 self.set_inputs(t, u)
             elif u is not None:
                 raise MeasurementError(f"inputs u given at t = {t:.6f} s, but the observer's model takes none")
             return self._update(t, sample)
+
+    def run_deferred(self) -> bool:
+        """Make the work the last update left for after its estimate, if any: the part of the
+        periodic refresh of the linearization due at that estimate (``refresh_spread``).
+
+        An online loop calls this once it has passed the estimate on, in the time before the
+        next sample, so that the latency of an update (sample in, estimate out) leaves the
+        refresh out. Where it is not called, :meth:`update` makes the part first: the part
+        is computed at the same state and is in place before the next step either way, so
+        the estimates do not depend on it. Returns whether there was work to make.
+        """
+        if self._deferred_part is None:
+            return False
+        with one_blas_thread():
+            self._make_deferred_part()
+        return True
+
+    def _make_deferred_part(self) -> None:
+        state, self._deferred_part = self._deferred_part, None
+        self._refresh_part(state)
 
     def _update(self, t: float, sample: dict[str, np.ndarray]) -> Estimate:
         if self.measurement == "discrete":
@@ -904,7 +934,7 @@ class EKFObserver:
                 self._part_deferred = True
             else:
                 self._part_deferred = False
-                self._refresh_part(step.state)
+                self._deferred_part = step.state     # made after the estimate is out (run_deferred)
 
 
 @dataclass

@@ -151,6 +151,10 @@ class StateObserver(Protocol):
 
     def update(self, t: float, y: np.ndarray | None) -> Estimate: ...
 
+    def run_deferred(self) -> bool:
+        """Make the work the last update left for after its estimate; whether there was any."""
+        ...
+
 
 def check_time(t: float, t_last: float, dt: float) -> None:
     """A sample's time stamp must be ``t_last + dt`` (relative tolerance 1e-9); raises

@@ -340,6 +340,11 @@ class UnscentedObserver:
         return predicted_configuration(s.q, s.qd, s.r @ self.dw + s.c, s.r, self.kinematics.iz, z, dt)
 
     # ------------------------------------------------------------------ online API
+    def run_deferred(self) -> bool:
+        """The UKF leaves no work for after its estimate (it has no linearization to
+        refresh): False (:meth:`observer.filters.ekf.EKFObserver.run_deferred`)."""
+        return False
+
     def update(self, t: float, y: Mapping[str, np.ndarray] | np.ndarray | None, u: Any = None) -> Estimate:
         """Feed the sample ``y`` taken at ``t`` (one step after the last); get the estimate.
 
