@@ -6,11 +6,7 @@ and both take one core. :class:`KernelWarmUp` starts a process that does what th
 measurement of :mod:`studies.benchmark` does (build the car, its static equilibrium, a few
 model steps, the paper's observer and a few updates): every kernel the model and the
 paper's observer use is compiled into numba's disk cache (:mod:`observer.kernel_cache`)
-meanwhile, and the study's own runs then load them from there. A second process compiles
-the filter's kernels that need no car (:func:`~observer.filters.filter_kernels.compile_filter_kernels`)
-while the first compiles the model's; the first waits for it before it builds the
-observer, so that no kernel is compiled by both (measured with an empty cache and no
-prototype beside them: 48 s for the two against 73 s for the first alone). A study calls
+meanwhile, and the study's own runs then load them from there. A study calls
 :meth:`KernelWarmUp.start` when the prototype is about to run (not when its run comes from
 the prototype cache: the kernels would then be compiled by two processes at once) and
 :meth:`KernelWarmUp.wait` before its first compiled run. A prototype run of less than
@@ -25,23 +21,17 @@ from __future__ import annotations
 
 import multiprocessing
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 #: model steps and observer updates of :func:`start_up_run`
 WARM_UP_STEPS = 20
 #: the shortest prototype run (simulated time, s) beside which the warm-up is started
 MIN_SIMULATED_S = 2.0
-#: how long the model's process waits for the filter's (about 20 s of compilation) before it compiles
-#: those kernels itself, s
-FILTER_WAIT_S = 120.0
 
 
-def start_up_run(params_file: str | None, maneuver_file: str | None, dt: float, compiled: bool = True,
-                 before_observer: Callable[[], object] | None = None) -> None:
+def start_up_run(params_file: str | None, maneuver_file: str | None, dt: float, compiled: bool = True) -> None:
     """Build the car and the paper's observer from these files and run ``WARM_UP_STEPS`` of each
     (on the compiled path, which compiles or loads every kernel they use, or on the reference).
-    ``before_observer()`` is called between the model's steps and the observer's set-up.
 
     What the warm-up process runs, and what :mod:`studies.benchmark` times as the start-up.
     """
@@ -62,38 +52,20 @@ def start_up_run(params_file: str | None, maneuver_file: str | None, dt: float, 
     for k in range(1, WARM_UP_STEPS + 1):
         car.inputs.set(maneuver_inputs(maneuver, k * dt))
         integ.step()
-    if before_observer is not None:
-        before_observer()
     _, observer = car_observer(params, maneuver, dt, compiled=compiled)
     for k in range(1, WARM_UP_STEPS + 1):
         observer.update(k * dt, integ.z)
 
 
-def _child(params_file: str | None, maneuver_file: str | None, dt: float, filter_done) -> None:
-    """The first process's target: its exit code says whether the kernels are in the cache
-    (0) or not (1; 130 on Ctrl-C, which reaches it with the study). It prints nothing.
-    ``filter_done``: the event the filter's process sets when it ends."""
+def _child(params_file: str | None, maneuver_file: str | None, dt: float) -> None:
+    """The process's target: its exit code says whether the kernels are in the cache (0) or
+    not (1; 130 on Ctrl-C, which reaches it with the study). It prints nothing."""
     try:
-        start_up_run(params_file, maneuver_file, dt, before_observer=lambda: filter_done.wait(FILTER_WAIT_S))
+        start_up_run(params_file, maneuver_file, dt)
     except KeyboardInterrupt:
         raise SystemExit(130) from None
     except Exception:        # noqa: BLE001 - the study's own runs raise it, with their context
         raise SystemExit(1) from None
-
-
-def _filter_child(filter_done) -> None:
-    """The second process's target: the filter's kernels; sets ``filter_done`` however it ends
-    (where it failed, the first process compiles them)."""
-    try:
-        from observer.filters.filter_kernels import compile_filter_kernels
-
-        compile_filter_kernels()
-    except KeyboardInterrupt:
-        raise SystemExit(130) from None
-    except Exception:        # noqa: BLE001 - the first process meets the same kernels and raises
-        raise SystemExit(1) from None
-    finally:
-        filter_done.set()
 
 
 class KernelWarmUp:
@@ -116,35 +88,25 @@ class KernelWarmUp:
                       None if maneuver_file is None else str(maneuver_file), float(dt))
         self._worth_it = simulated_s >= MIN_SIMULATED_S
         self._process: multiprocessing.process.BaseProcess | None = None
-        self._filter_process: multiprocessing.process.BaseProcess | None = None
-        self._filter_done = None      # the event the filter's process sets when it ends
 
     @property
     def started(self) -> bool:
         return self._process is not None
 
     def start(self) -> None:
-        """Start the processes (once; a second call, or one for a short run, does nothing)."""
+        """Start the process (once; a second call, or one for a short run, does nothing)."""
         if self._process is None and self._worth_it:
             # spawn: a fresh interpreter (a fork would copy this process's numba and BLAS state)
-            context = multiprocessing.get_context("spawn")
-            # kept: the children open it after start() returns (a collected event is unlinked)
-            self._filter_done = context.Event()
-            self._filter_process = context.Process(target=_filter_child, args=(self._filter_done,),
-                                                   name="kernel-warm-up-filter", daemon=True)
-            self._process = context.Process(target=_child, args=(*self._args, self._filter_done),
-                                            name="kernel-warm-up", daemon=True)
-            self._filter_process.start()
+            self._process = multiprocessing.get_context("spawn").Process(
+                target=_child, args=self._args, name="kernel-warm-up", daemon=True)
             self._process.start()
 
     def wait(self) -> str | None:
-        """Wait for the processes, if started; returns what to tell the user (None if not
-        started). The first process's exit code decides: it ran everything the study runs."""
+        """Wait for the process, if started; returns what to tell the user (None if not started)."""
         if self._process is None:
             return None
         t0 = time.perf_counter()
         self._process.join()
-        self._filter_process.join()
         waited = time.perf_counter() - t0
         code = self._process.exitcode
         if code == 0:
