@@ -220,22 +220,34 @@ def startup_times() -> dict:
 
 
 def _latency_figure(paper: dict, noisy: dict, esc: dict, dt: float, path: Path) -> None:
-    """Histograms of the per-update latencies of the observers over the whole run."""
+    """Histograms of the per-update latencies of the observers over the whole run (sample in,
+    estimate out), and of the periods' loads (each update with its deferred work) as lines."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
     fig, axes = plt.subplots(3, 1, figsize=(7, 8.5), sharex=True)
-    every = np.concatenate([paper["latency_s"], noisy["latency_s"], esc["latency_s"]]) * 1e3
+    runs = (paper, noisy, esc)
+    every = np.concatenate([r["latency_s"] for r in runs] + [r["latency_s"] + r["deferred_s"] for r in runs]) * 1e3
     bins = np.geomspace(max(every.min(), 1e-3), every.max() * 1.01, 70)
-    for ax, run, title in ((axes[0], paper, "paper's 14 sensors"), (axes[1], noisy, "paper's 14 sensors, noisy samples")):
-        lat, refreshed = 1e3 * run["latency_s"], run["refreshed"]
-        ax.hist([lat[~refreshed], lat[refreshed]], bins=bins, stacked=True,
-                label=["updates", "updates that refresh the linearization (A, Eq. 9)"])
+    titles = ("paper's 14 sensors", "paper's 14 sensors, noisy samples", "esc set")
+    for ax, run, title in zip(axes, runs, titles):
+        lat = 1e3 * run["latency_s"]
+        if "refreshed" in run:
+            refreshed = run["refreshed"]
+            ax.hist([lat[~refreshed], lat[refreshed]], bins=bins, stacked=True,
+                    label=["updates", "updates whose deferred work completes a refresh (A, Eq. 9)"])
+        else:
+            ax.hist(lat, bins=bins, label="updates")
+        ax.hist(lat + 1e3 * run["deferred_s"], bins=bins, histtype="step", color="k", lw=0.8,
+                label="periods: the update with its deferred work")
         ax.set_title(f"{title}: {lat.size} updates", fontsize=9)
-    axes[2].hist(1e3 * esc["latency_s"], bins=bins, label="updates")
-    axes[2].set_title(f"esc set: {esc['latency_s'].size} updates", fontsize=9)
     for ax in axes:
         ax.axvline(1e3 * dt, color="k", ls="--", label=f"deadline dt = {1e3 * dt:g} ms")
         ax.axvline(0.5e3 * dt, color="r", ls=":", label="p99 target (0.5 ms)")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_ylabel("updates")
         ax.legend(fontsize=7)
     axes[2].set_xlabel("wall-clock time of one update(t, y, u), sample in to estimate out (ms, shared machine)")
