@@ -32,6 +32,7 @@ KERNEL_SOURCES = (
     _OBSERVER / "filters" / "riccati_kernels.py",
     _OBSERVER / "filters" / "gated_measurement_kernel.py",
     _OBSERVER / "filters" / "coordinate_update_kernel.py",
+    _OBSERVER / "filters" / "sample_update_kernel.py",
     _OBSERVER / "filters" / "van_loan_kernel.py",
     _OBSERVER / "car" / "tire_kernel.py",
     _OBSERVER / "kernel_cache.py",

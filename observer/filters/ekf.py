@@ -91,6 +91,7 @@ from observer.filters.riccati import (
 )
 from observer.compiled_trapezoidal import converged_step_result, record_kernel_attempt, step_function
 from observer.filters.refresh_in_parts import RefreshInParts
+from observer.filters.sample_update_kernel import sample_update
 from observer.filters.state_layout import StateLayout
 from observer.filters.van_loan_kernel import lyapunov_transition
 from observer.natural.compiled.dense_kernels import is_positive_definite
@@ -102,7 +103,9 @@ from observer.natural.step_prediction import (
     LinearizedModel, linearized_dw_step, linearized_model, unexplained_dw_change,
 )
 from observer.sensors.kinds import CoordinateSensor, coordinate_sensor
-from observer.sensors.product_terms import ProductTable, evaluate_products, has_product_terms, product_table
+from observer.sensors.product_terms import (
+    Q, QD, QDD, ProductTable, evaluate_products, has_product_terms, product_table, read_coordinates,
+)
 from observer.sensors.measurement import (
     MeasurementPoint, Sensor, StackedMeasurement, check_sample, sensor_table, stack_measurement,
 )
@@ -364,6 +367,7 @@ class EKFObserver:
         # the general sensors' compiled form, where the general path is the usual one (the
         # coordinate sensors of the one-call update need none, and their observer does not compile it)
         self._product_tables = _product_tables(self.kinematics, self.sensors) if self._coordinates is None else None
+        self._sample_forms: dict[tuple[str, ...], tuple | None] = {}     # _sample_form's, by the sensors present
         find_blas_libraries()      # now, not in the first update (which took 3 ms more than the others)
         if isinstance(self.kinematics, CompiledMatrixR):     # compile (or load) the kernels now, not in an update
             is_positive_definite(np.ascontiguousarray(self.p))
@@ -384,6 +388,11 @@ class EKFObserver:
             if self.measurement == "discrete":
                 gated_discrete_measurement(np.ascontiguousarray(self.p), np.zeros(0), np.zeros(0),
                                            np.zeros((0, self.layout.size)), np.zeros((0, 0)), np.inf)
+                if self._one_call_update:      # a sample with every channel missing: it only compiles
+                    start = StepResult(self.t, self.state, self.z, self.w, self.w, self.dw, 0, 0, 0, self._blocks,
+                                       False)
+                    self._one_call_sample(self.t, start, self.p, {name: np.full(sensor.info.size, np.nan)
+                                                                  for name, sensor in self.sensors.items()})
 
     # ------------------------------------------------------------------ model pieces
     def _linearization(self, state: KinematicState) -> Linearization:
@@ -591,25 +600,48 @@ class EKFObserver:
                 notes.append(f"the model's step failed ({exc}); it was made in {substeps} substeps")
         innov, rejected, used, p_new = None, (), np.empty(0, dtype=int), p_minus
         if sample:
-            lay, a = self.layout, step.tangent.a if hasattr(step.tangent, "a") else self._blocks.a
-            point = MeasurementPoint(self.kinematics, step.state, step.dw, a[lay.w, lay.z], a[lay.w, lay.w])
-            stacked = stack_measurement(self.sensors, sample, point, self._products_of(sample))
-            stacked = dataclasses.replace(stacked, h=stacked.h + self._bias_of(stacked))
-            c_all = self._c(stacked)
-            if isinstance(self.kinematics, CompiledMatrixR):    # the same steps in one compiled call
-                innov, rejected, used, dx, p_upd = self._gated_discrete_measurement(stacked, c_all, p_minus)
-            else:
-                s_full = c_all @ p_minus @ c_all.T + stacked.sample_covariance
-                innov, rejected = innovation(stacked.y, stacked.h, s_full, self.gate, stacked.names)
-                used = innov.channels[innov.accepted]
-                if used.size:
-                    meas = stacked.rows(used)
-                    c = self._c(meas)
-                    s_used = c @ p_minus @ c.T + meas.sample_covariance
-                    gain = la.solve(s_used, c @ p_minus, assume_a="pos").T
-                    dx = gain @ (meas.y - meas.h)
-                    ikc = np.eye(self.layout.size) - gain @ c
-                    p_upd = ikc @ p_minus @ ikc.T + gain @ meas.sample_covariance @ gain.T
+            done = self._one_call_sample(t, step, p_minus, sample) if one_call is not None else None
+            if done is None:
+                done = self._sample_update(t, step, p_minus, sample, notes)
+            step, p_new, innov, rejected, used = done
+        predict_only = used.size == 0
+        if predict_only and sample and not notes:
+            notes.append("every channel rejected: predict-only step")
+        self._commit(t, step, p_new, jumped=bool(used.size))
+        self.counters["predict_only_steps"] += int(predict_only)
+        self.counters["rejected_channels"] += sum(r.reason != "non-finite value" for r in rejected)
+        return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), step.iterations, innov,
+                        rejected, predict_only, tuple(notes), 1.0, self.b.copy())
+
+    def _sample_update(self, t: float, step: StepResult, p_minus: np.ndarray, sample: dict[str, np.ndarray],
+                       notes: list[str]) -> tuple[StepResult, np.ndarray, Innovation, tuple[Rejection, ...], np.ndarray]:
+        """A discrete update's sample at the model's step (:meth:`_discrete_update`): the
+        sensors at ``x-``, the gated Kalman update and the corrected state's kinematics.
+
+        Returns the step (the corrected state's where a channel was used), P, the
+        innovation, the rejections and the channels used. A corrected state without a
+        kinematic solution drops the sample (said in ``notes``).
+        """
+        p_new = p_minus
+        lay, a = self.layout, step.tangent.a if hasattr(step.tangent, "a") else self._blocks.a
+        point = MeasurementPoint(self.kinematics, step.state, step.dw, a[lay.w, lay.z], a[lay.w, lay.w])
+        stacked = stack_measurement(self.sensors, sample, point, self._products_of(sample))
+        stacked = dataclasses.replace(stacked, h=stacked.h + self._bias_of(stacked))
+        c_all = self._c(stacked)
+        if isinstance(self.kinematics, CompiledMatrixR):    # the same steps in one compiled call
+            innov, rejected, used, dx, p_upd = self._gated_discrete_measurement(stacked, c_all, p_minus)
+        else:
+            s_full = c_all @ p_minus @ c_all.T + stacked.sample_covariance
+            innov, rejected = innovation(stacked.y, stacked.h, s_full, self.gate, stacked.names)
+            used = innov.channels[innov.accepted]
+            if used.size:
+                meas = stacked.rows(used)
+                c = self._c(meas)
+                s_used = c @ p_minus @ c.T + meas.sample_covariance
+                gain = la.solve(s_used, c @ p_minus, assume_a="pos").T
+                dx = gain @ (meas.y - meas.h)
+                ikc = np.eye(self.layout.size) - gain @ c
+                p_upd = ikc @ p_minus @ ikc.T + gain @ meas.sample_covariance @ gain.T
         if used.size:
             z, w = step.z + dx[self.layout.z], step.w + dx[self.layout.w]
             b_new = self.b + dx[self.layout.parameters]
@@ -628,14 +660,72 @@ class EKFObserver:
                                   step.residual_evaluations, step.factorizations, step.tangent, step.refreshed)
                 p_new = 0.5 * (p_upd + p_upd.T)
                 self.b = b_new      # committed with the rest below (nothing after this can fail)
-        predict_only = used.size == 0
-        if predict_only and sample and not notes:
-            notes.append("every channel rejected: predict-only step")
-        self._commit(t, step, p_new, jumped=bool(used.size))
-        self.counters["predict_only_steps"] += int(predict_only)
-        self.counters["rejected_channels"] += sum(r.reason != "non-finite value" for r in rejected)
-        return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), step.iterations, innov,
-                        rejected, predict_only, tuple(notes), 1.0, self.b.copy())
+        return step, p_new, innov, rejected, used
+
+    def _one_call_sample(self, t: float, step: StepResult, p_minus: np.ndarray, sample: dict[str, np.ndarray]
+                         ) -> tuple[StepResult, np.ndarray, Innovation, tuple[Rejection, ...], np.ndarray] | None:
+        """:meth:`_sample_update` in one compiled call
+        (:func:`~observer.filters.sample_update_kernel.sample_update`), with the bookkeeping
+        of the general path; None where the general path must make it (a sensor without a
+        product table, or anything but the usual update: nothing has changed then).
+        """
+        form = self._sample_form(tuple(sample))
+        if form is None:
+            return None
+        table, level, read, blocks, rows, bias_col, r_d, names = form
+        k, s, lay = self.kinematics, step.state, self.layout
+        drive, rate, acc, inputs = k._inputs_at(t)
+        have_last = isinstance(k._last_factor, BlockFactor)
+        last = k._last_factor if have_last else k._no_factor
+        a = step.tangent.a if hasattr(step.tangent, "a") else self._blocks.a
+        y = np.concatenate([np.asarray(value, dtype=float) for value in sample.values()])
+        bound = self.gate.sigmas if self.gate.enabled else np.inf
+        c = np.ascontiguousarray
+        f = s.factor
+        (status, present, nu, s_cov, standardized, accepted, nis, used, dx, p_new,
+         iterations, factorizations, q, qd, c_q, r, lu, piv, lower, dw) = sample_update(
+            k.compiled, drive, rate, acc, inputs, s.q, s.qd, s.c, s.r, f.lu, f.piv, f.lower,
+            c(step.z, dtype=float), c(step.w, dtype=float), c(step.dw, dtype=float),
+            c(a[lay.w, lay.z]), c(a[lay.w, lay.w]), *table[:7], table.channels, level, *read, blocks, rows, bias_col, self.b,
+            lay.parameters.start, y, r_d, c(p_minus), bound, last.lu, last.piv, last.lower, have_last,
+            k.tol, k.max_iter)
+        if status != DONE:
+            return None
+        innov = Innovation(present, nu, s_cov, standardized, accepted, float(nis), names)
+        if not used.size:
+            return step, p_minus, innov, gate_rejections(innov, bound), used
+        # the bookkeeping of the corrected state's kinematics (CompiledMatrixR.kinematics)
+        k.counters["position_solves"] += 1
+        k.counters["factorizations"] += int(factorizations)
+        k.counters["position_iterations"] += int(iterations)
+        factor = BlockFactor(k.compiled, lu, piv, lower)
+        k._last_factor = factor
+        w = step.w + dx[lay.w]
+        step = StepResult(t, KinematicState(t, q, qd, c_q, r, int(iterations), factor), q[k.iz], w, w, dw,
+                          step.iterations, step.residual_evaluations, step.factorizations, step.tangent,
+                          step.refreshed)
+        self.b = self.b + dx[lay.parameters]     # committed with the rest (nothing after this can fail)
+        return step, p_new, innov, _rejections(innov, used, bound), used
+
+    def _sample_form(self, present: tuple[str, ...]) -> tuple | None:
+        """The arguments of :func:`~observer.filters.sample_update_kernel.sample_update` that
+        depend only on which sensors sampled: the product table, the highest level, the
+        coordinates the partials in q, qd and qdd read, the leading blocks of Phi_d that hold the coordinates the sensors read in qd and qdd and
+        their rows, each channel's offset column (-1: none), the per-sample covariance and
+        the channel names; None where a sensor has no product table. Built once per combination."""
+        if present not in self._sample_forms:
+            table = self._products_of(dict.fromkeys(present))
+            form = None
+            if table is not None:
+                sensors = [self.sensors[name] for name in present]
+                names = tuple(channel for sensor in sensors for channel in sensor.info.channels)
+                bias_col = np.array([self._bias_index.get(name, -1) for name in names], dtype=np.int64)
+                r_d = np.ascontiguousarray(la.block_diag(*[sensor.info.sample_covariance for sensor in sensors]))
+                read = tuple(read_coordinates(table, (level,)) for level in (Q, QD, QDD))
+                blocks, rows = self.kinematics.leading_blocks(np.concatenate(read[1:]))
+                form = (table, max(sensor.level for sensor in sensors), read, blocks, rows, bias_col, r_d, names)
+            self._sample_forms[present] = form
+        return self._sample_forms[present]
 
     # ------------------------------------------------------------------ one step
     def _prior(self, t: float, kinematics_at_prediction: bool = True) -> _Prior:
@@ -719,7 +809,7 @@ class EKFObserver:
         self.counters["residual_evaluations"] += step.residual_evaluations
         present, nu, s_cov, standardized, accepted, nis = innovation_arrays
         innov = Innovation(present, nu, s_cov, standardized, accepted, float(nis), names)
-        rejected = gate_rejections(innov, bound)
+        rejected = _rejections(innov, used, bound)
         notes = (f"correction limited: measurement covariance inflated by {1.0 / scale:.3g}",) if scale < 1.0 else ()
         self._commit(t, step, p_new)
         self.counters["rejected_channels"] += sum(r.reason != "non-finite value" for r in rejected)
@@ -742,7 +832,7 @@ class EKFObserver:
         if not ok:
             raise np.linalg.LinAlgError("the innovation covariance of the used channels is not positive definite")
         innov = Innovation(present, nu, s, standardized, accepted, float(nis), stacked.names)
-        return innov, gate_rejections(innov, bound), used, dx, p_upd
+        return innov, _rejections(innov, used, bound), used, dx, p_upd
 
     def _model_step_update(self, t: float) -> tuple[StepResult, np.ndarray] | None:
         """The model's step from the estimate and ``P-`` in one compiled call
@@ -841,7 +931,7 @@ class EKFObserver:
         if not ok:
             raise np.linalg.LinAlgError("a covariance of the Riccati step is not positive definite")
         innov = Innovation(present, nu, s, standardized, accepted, float(nis), stacked.names)
-        return innov, gate_rejections(innov, bound), used, (p_new, gain, float(scale), d0)
+        return innov, _rejections(innov, used, bound), used, (p_new, gain, float(scale), d0)
 
     def _measurement(self, meas: StackedMeasurement, prior: _Prior) -> tuple[np.ndarray, np.ndarray, float]:
         """P at the new instant and the gain for the channels of ``meas``, with the correction limit
@@ -954,6 +1044,12 @@ class TwoSizeObserver(EKFObserver):
         self.counters["residual_evaluations"] += result.residual_evaluations
         return StepResult(result.t, result.state, result.z, result.zd, result.w, result.dw, result.iterations,
                           result.residual_evaluations, result.factorizations, self._blocks, False, result.newton_rate)
+
+
+def _rejections(innov: Innovation, used: np.ndarray, bound: float) -> tuple[Rejection, ...]:
+    """:func:`~observer.filters.filter_interface.gate_rejections`, with none at once where
+    every channel of the sample was used (the usual update: no array work)."""
+    return () if used.size == len(innov.names) else gate_rejections(innov, bound)
 
 
 def _product_tables(kinematics: MatrixR, sensors: Mapping[str, Sensor]) -> dict[tuple[str, ...], ProductTable] | None:

@@ -27,7 +27,9 @@ from numba import njit
 
 import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
 from observer.filters.riccati_kernels import measurement_step
-from observer.natural.compiled.dense_kernels import cholesky_solve_matrix, lu_factor, lu_solve, matmul, matvec
+from observer.natural.compiled.dense_kernels import (
+    cholesky_solve_matrix, lu_factor, lu_solve, matmul, matvec, take_rows,
+)
 
 
 @njit(cache=True)
@@ -78,14 +80,6 @@ def _gate(y, h, s, present, bound):
 
 
 @njit(cache=True)
-def _rows(m, index):
-    out = np.empty((index.size, m.shape[1]))
-    for a in range(index.size):
-        out[a] = m[index[a]]
-    return out
-
-
-@njit(cache=True)
 def _block(m, index):
     out = np.empty((index.size, index.size))
     for a in range(index.size):
@@ -118,7 +112,7 @@ def gated_measurement(p, p_minus, f, q_d, y, h, c1, c2, use_c2, r_d, z_pred, w_p
     c[:, :nz] = c1
     if use_c2:
         c[:, nz:] = c2
-    cp = _rows(c, present)
+    cp = take_rows(c, present)
     s = matmul(cp, np.ascontiguousarray(matmul(cp, p_minus).T)) + _block(r_d, present)   # C P- C^T + R_d
     nu, standardized, accepted, acc, used = _gate(y, h, s, present, bound)
     n_acc = acc.size
@@ -132,8 +126,8 @@ def gated_measurement(p, p_minus, f, q_d, y, h, c1, c2, use_c2, r_d, z_pred, w_p
             nis = _dot(nu_a, lu_solve(lu, piv, nu_a))
         else:
             nis = np.inf
-    cu, c2u = _rows(c, used), _rows(c2, used) if use_c2 else np.zeros((n_acc, nz))
-    c1u = _rows(c1, used)
+    cu, c2u = take_rows(c, used), take_rows(c2, used) if use_c2 else np.zeros((n_acc, nz))
+    c1u = take_rows(c1, used)
     delta = np.empty(n_acc)
     d0 = np.empty(n_acc)
     for a in range(n_acc):
@@ -171,7 +165,7 @@ def gated_discrete_measurement(p_minus, y, h, c, r_d, bound):
     """
     size = p_minus.shape[0]
     present = _present(y)
-    cp = _rows(c, present)
+    cp = take_rows(c, present)
     pc = np.ascontiguousarray(matmul(cp, p_minus).T)                   # P- C^T (P- symmetric)
     s = matmul(cp, pc) + _block(r_d, present)
     nu, standardized, accepted, acc, used = _gate(y, h, s, present, bound)
@@ -186,7 +180,7 @@ def gated_discrete_measurement(p_minus, y, h, c, r_d, bound):
         nu_a[a] = nu[acc[a]]
     lu, piv, ok = lu_factor(s_aa)
     nis = _dot(nu_a, lu_solve(lu, piv, nu_a)) if ok else np.inf
-    cu = _rows(c, used)
+    cu = take_rows(c, used)
     kt, ok = cholesky_solve_matrix(s_aa, np.ascontiguousarray(matmul(cu, p_minus)))     # S^-1 C P- = K^T
     if not ok:
         return present, nu, s, standardized, accepted, nis, used, gain, dx, p_update, False

@@ -96,6 +96,16 @@ def product_table(sensors: Mapping[str, object], names: Sequence[str]) -> Produc
                         np.array([r.beta for r in rows], dtype=np.int64), offset)
 
 
+def read_coordinates(table: ProductTable, levels: Sequence[int]) -> np.ndarray:
+    """The coordinates whose partials ``dh/dx_level`` the terms of ``table`` can make nonzero,
+    over ``levels`` (Q, QD, QDD): the columns of a factor's coefficients that read that level."""
+    read = np.zeros(table.a.shape[1], dtype=bool)
+    for level in levels:
+        read |= np.any(table.a[table.alpha == level] != 0.0, axis=0)
+        read |= np.any(table.b[table.beta == level] != 0.0, axis=0)
+    return np.flatnonzero(read)
+
+
 @njit(cache=True)
 def evaluate_products(channel, a, a0, alpha, b, b0, beta, m, q, qd, qdd):
     """``h`` (m,) and the partials ``(h_q, h_qd, h_qdd)`` as one (3, m, n) array (module docstring).

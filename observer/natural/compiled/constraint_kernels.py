@@ -263,6 +263,17 @@ def solve_blocks(sa, lu, piv, lower, rhs, x):
 
     ``rhs`` and ``x`` are (m, k): k right-hand sides at once.
     """
+    solve_leading_blocks(sa, lu, piv, lower, rhs, x, sa.block_offsets.size - 1)
+
+
+@njit(cache=True)
+def solve_leading_blocks(sa, lu, piv, lower, rhs, x, blocks):
+    """:func:`solve_blocks` for the unknowns of the first ``blocks`` diagonal blocks only.
+
+    In block triangular order those unknowns depend on the rows of their own blocks alone,
+    so they are the same, to the last bit, as in the whole solve; ``rhs`` is read on those
+    rows, ``x`` written on those unknowns (the rest of it is left as it was).
+    """
     block_data = sa.block_data
     block_offsets = sa.block_offsets
     col_order = sa.col_order
@@ -273,7 +284,7 @@ def solve_blocks(sa, lu, piv, lower, rhs, x):
     nd, ncol = rhs.shape[0], rhs.shape[1]
     y = np.empty((nd, ncol))
     p = 0
-    for bk in range(off.size - 1):
+    for bk in range(blocks):
         o, size, base = off[bk], off[bk + 1] - off[bk], data[bk]
         for i in range(size):
             row = row_order[o + i]
@@ -306,7 +317,7 @@ def solve_blocks(sa, lu, piv, lower, rhs, x):
             d = lu[base + i * size + i]
             for col in range(ncol):
                 y[o + i, col] /= d
-    for j in range(nd):
+    for j in range(off[blocks]):
         for col in range(ncol):
             x[col_order[j], col] = y[j, col]
 

@@ -181,6 +181,15 @@ def matvec(a, x):
 
 
 @njit(cache=True)
+def take_rows(m, index):
+    """``M[index]`` (rows, in the order of ``index``) as a new C array."""
+    out = np.empty((index.size, m.shape[1]))
+    for a in range(index.size):
+        out[a] = m[index[a]]
+    return out
+
+
+@njit(cache=True)
 def matmul(a, b):
     """``A B`` by loops (any sizes, zero included)."""
     n, k, m = a.shape[0], a.shape[1], b.shape[1]

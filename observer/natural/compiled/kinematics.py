@@ -244,6 +244,21 @@ class CompiledMatrixR(MatrixR):
         f = state.factor
         return sk.velocity_sensitivity(self.compiled, state.q, state.qd, state.r, f.lu, f.piv, f.lower)
 
+    def leading_blocks(self, coordinates: np.ndarray) -> tuple[int, np.ndarray]:
+        """The fewest leading blocks of Phi_d's block triangular order that hold every
+        dependent coordinate among ``coordinates``, and the mask of their constraint rows:
+        the arguments ``blocks, rows`` of the sensitivity kernels' ``leading_`` forms, for
+        sensors that read those coordinates only."""
+        a = self.arrays
+        position = np.full(a.n, -1, dtype=np.int64)       # each dependent coordinate's place in block order
+        position[a.id[a.col_order]] = np.arange(a.id.size)
+        places = position[np.asarray(coordinates, dtype=np.int64)]
+        places = places[places >= 0]
+        blocks = 0 if places.size == 0 else int(np.searchsorted(a.block_offsets, places.max(), side="right"))
+        rows = np.zeros(a.m_quadratic + a.angle_theta.size, dtype=np.bool_)
+        rows[a.row_order[:a.block_offsets[blocks]]] = True
+        return blocks, rows
+
     def acceleration_sensitivities(self, state: KinematicState, zdd: np.ndarray, v: np.ndarray | None = None
                                    ) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`MatrixR.acceleration_sensitivities`, compiled

@@ -53,7 +53,7 @@ from numba import njit
 
 import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
 from observer.natural.compiled.constraint_kernels import (
-    dot3, angle_vectors, expressions_at, solve_blocks,
+    dot3, angle_vectors, expressions_at, solve_leading_blocks,
 )
 
 
@@ -85,8 +85,9 @@ def _add_angle_row(ex, e3, row, th, gu, ga, gb, gth, scale, y, out):
 
 
 @njit(cache=True)
-def hessian_product_into(sa, q, x, y, scale, out):
-    """``out += scale Phi_qq[x, Y]`` (``out`` (m, k) by constraint row, ``Y`` (n, k)); see the module docstring.
+def hessian_product_into(sa, q, x, y, scale, out, rows):
+    """``out += scale Phi_qq[x, Y]`` on the constraint rows marked in ``rows`` (``out`` (m, k)
+    by constraint row, ``Y`` (n, k)); see the module docstring.
 
     Parameters
     ----------
@@ -96,6 +97,7 @@ def hessian_product_into(sa, q, x, y, scale, out):
     y : (n, k) its second argument, column by column
     scale : float
     out : (m, k) array, added to
+    rows : (m,) bool, the rows to make (the others are left as they are)
     """
     ex = sa.expressions
     dot_row, dot_a, dot_b, dot_factor = sa.dot_row, sa.dot_a, sa.dot_b, sa.dot_factor
@@ -107,12 +109,17 @@ def hessian_product_into(sa, q, x, y, scale, out):
     gu, ga, gb = np.empty(3), np.empty(3), np.empty(3)
     rates = expressions_at(ex, x, False)      # every expression's rate along x, once
     for t in range(dot_row.size):
+        if not rows[dot_row[t]]:
+            continue
         f = scale * dot_factor[t]
         _add_expression_row(ex, dot_a[t], dot_row[t], rates[dot_b[t]], f, y, out)
         _add_expression_row(ex, dot_b[t], dot_row[t], rates[dot_a[t]], f, y, out)
     for t in range(scalar_row.size):
-        _add_coordinate_row(scalar_row[t], scalar_j[t], scale * scalar_v[t] * x[scalar_i[t]], y, out)
+        if rows[scalar_row[t]]:
+            _add_coordinate_row(scalar_row[t], scalar_j[t], scale * scalar_v[t] * x[scalar_i[t]], y, out)
     for k in range(angle_theta.size):
+        if not rows[mq + k]:
+            continue
         angle_vectors(ex, angle_expr[k], q, x, u, a, b, ud, ad, bd)
         th = angle_theta[k]
         s, c = math.sin(q[th]), math.cos(q[th])
@@ -132,16 +139,15 @@ def hessian_product(sa, q, x, y):
 
     Row ``k``, column ``j``: the derivative of ``Phi_q[k] x`` along ``Y[:, j]`` (module docstring).
     """
-    m = sa.m_quadratic + sa.angle_theta.size
-    out = np.zeros((m, y.shape[1]))
-    hessian_product_into(sa, q, x, y, 1.0, out)
+    out = np.zeros((_row_count(sa), y.shape[1]))
+    hessian_product_into(sa, q, x, y, 1.0, out, every_row(sa))
     return out
 
 
 @njit(cache=True)
-def acceleration_term_derivative_into(sa, q, qd, y, scale, out):
+def acceleration_term_derivative_into(sa, q, qd, y, scale, out, rows):
     """``out += scale T_q Y``: ``d/dq [dPhi_q/dt qd] Y`` at fixed qd (angle rows only; the quadratic
-    rows' term does not depend on q). Formulas in the module docstring."""
+    rows' term does not depend on q), on the rows marked in ``rows``. Formulas in the module docstring."""
     ex = sa.expressions
     angle_expr, angle_theta = sa.angle_expr, sa.angle_theta
     mq = sa.m_quadratic
@@ -149,6 +155,8 @@ def acceleration_term_derivative_into(sa, q, qd, y, scale, out):
     ud, ad, bd = np.empty(3), np.empty(3), np.empty(3)
     gu, ga, gb = np.empty(3), np.empty(3), np.empty(3)
     for k in range(angle_theta.size):
+        if not rows[mq + k]:
+            continue
         angle_vectors(ex, angle_expr[k], q, qd, u, a, b, ud, ad, bd)
         th = angle_theta[k]
         s, c = math.sin(q[th]), math.cos(q[th])
@@ -168,18 +176,30 @@ def acceleration_term_derivative_into(sa, q, qd, y, scale, out):
 def acceleration_term_derivative(sa, q, qd, y):
     """``T_q Y`` (m, k): as :meth:`~observer.natural.multibody.MultibodySystem.acceleration_term_derivative`
     (zero on the quadratic rows), written out instead of the reference's complex step."""
-    m = sa.m_quadratic + sa.angle_theta.size
-    out = np.zeros((m, y.shape[1]))
-    acceleration_term_derivative_into(sa, q, qd, y, 1.0, out)
+    out = np.zeros((_row_count(sa), y.shape[1]))
+    acceleration_term_derivative_into(sa, q, qd, y, 1.0, out, every_row(sa))
     return out
 
 
 @njit(cache=True)
-def _dependent_rows(sa, lu, piv, lower, rhs):
-    """The (n, k) matrix with rows ``id`` ``Phi_d^{-1} rhs`` and rows ``iz`` zero."""
+def _row_count(sa):
+    """The constraint rows of Phi (quadratic, then angle rows)."""
+    return sa.m_quadratic + sa.angle_theta.size
+
+
+@njit(cache=True)
+def every_row(sa):
+    """The row mask of every constraint row."""
+    return np.ones(_row_count(sa), dtype=np.bool_)
+
+
+@njit(cache=True)
+def _dependent_rows(sa, lu, piv, lower, rhs, blocks):
+    """The (n, k) matrix with rows ``id`` ``Phi_d^{-1} rhs`` on the unknowns of the first
+    ``blocks`` blocks of Phi_d's block triangular order, and zero elsewhere."""
     id = sa.id
-    x = np.empty_like(rhs)
-    solve_blocks(sa, lu, piv, lower, rhs, x)
+    x = np.zeros_like(rhs)
+    solve_leading_blocks(sa, lu, piv, lower, rhs, x, blocks)
     out = np.zeros((sa.n, rhs.shape[1]))
     for k in range(id.size):
         for j in range(rhs.shape[1]):
@@ -202,9 +222,19 @@ def velocity_sensitivity(sa, q, qd, r, lu, piv, lower):
     -------
     V : (n, n_i), as :func:`observer.natural.sensitivities.velocity_sensitivity`
     """
+    return leading_velocity_sensitivity(sa, q, qd, r, lu, piv, lower, sa.block_offsets.size - 1, every_row(sa))
+
+
+@njit(cache=True)
+def leading_velocity_sensitivity(sa, q, qd, r, lu, piv, lower, blocks, rows):
+    """:func:`velocity_sensitivity` on the dependent coordinates of the first ``blocks``
+    blocks of Phi_d's block triangular order, zero on the others; ``rows`` marks the
+    constraint rows of those blocks. Those rows of V are the whole V's to the last bit
+    (:func:`~observer.natural.compiled.constraint_kernels.solve_leading_blocks`; the rows
+    of a block read the coordinates of its own and earlier blocks only)."""
     rhs = np.zeros((sa.id.size, r.shape[1]))
-    hessian_product_into(sa, q, qd, r, -1.0, rhs)
-    return _dependent_rows(sa, lu, piv, lower, rhs)
+    hessian_product_into(sa, q, qd, r, -1.0, rhs, rows)
+    return _dependent_rows(sa, lu, piv, lower, rhs, blocks)
 
 
 @njit(cache=True)
@@ -228,11 +258,19 @@ def acceleration_sensitivities(sa, q, qd, qdd, r, v, lu, piv, lower):
     -------
     W_z, W_w : (n, n_i) each, as :func:`observer.natural.sensitivities.acceleration_sensitivities`
     """
+    return leading_acceleration_sensitivities(sa, q, qd, qdd, r, v, lu, piv, lower, sa.block_offsets.size - 1,
+                                              every_row(sa))
+
+
+@njit(cache=True)
+def leading_acceleration_sensitivities(sa, q, qd, qdd, r, v, lu, piv, lower, blocks, rows):
+    """:func:`acceleration_sensitivities` on the dependent coordinates of the first ``blocks``
+    blocks only (as :func:`leading_velocity_sensitivity`; ``v`` must hold at least those rows)."""
     rhs = np.zeros((sa.id.size, r.shape[1]))
-    hessian_product_into(sa, q, qdd, r, -1.0, rhs)
-    hessian_product_into(sa, q, qd, v, -2.0, rhs)
-    acceleration_term_derivative_into(sa, q, qd, r, -1.0, rhs)
-    w_z = _dependent_rows(sa, lu, piv, lower, rhs)
+    hessian_product_into(sa, q, qdd, r, -1.0, rhs, rows)
+    hessian_product_into(sa, q, qd, v, -2.0, rhs, rows)
+    acceleration_term_derivative_into(sa, q, qd, r, -1.0, rhs, rows)
+    w_z = _dependent_rows(sa, lu, piv, lower, rhs, blocks)
     return w_z, 2.0 * v
 
 
