@@ -9,22 +9,22 @@ factorizations and the last move of the kinematics to the converged z run inside
 :func:`observer.natural.compiled.step_kernel.step_kernel`. Only the refresh of the tangent's force part (a stall, rare) and the
 errors go back to Python. Tests hold it equal to the reference step.
 
-:func:`first_try_model_step` is its first try alone, for a run of model steps
-(:meth:`observer.integrator.TrapezoidalIntegrator.advance`): the kernel's output by name
-(:class:`KernelStep`), or None where that try did not converge.
+:class:`ModelSteps` makes its first try alone, for a run of model steps
+(:meth:`observer.integrator.TrapezoidalIntegrator.advance`), written in place into the
+run's records.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from functools import lru_cache
-from typing import NamedTuple
 
 import numpy as np
 
 from observer.natural.compiled.kinematics import BlockFactor, CompiledMatrixR
 from observer.natural.compiled.step_kernel import (
-    CONTRACTION_LIMIT, CONVERGED, NON_FINITE, POSITION_FAILED, SINGULAR_PHI, SINGULAR_TANGENT, step_kernel,
+    CONTRACTION_LIMIT, CONVERGED, NON_FINITE, POSITION_FAILED, SINGULAR_PHI, SINGULAR_TANGENT, model_step_into,
+    step_kernel,
 )
 from observer.natural.matrix_r import KinematicState, MatrixR
 from observer.trapezoidal import (
@@ -103,83 +103,72 @@ def compiled_trapezoidal_step(
     return converged_step_result(k, t, out, tangent, refreshed, total, counts_total)
 
 
-class KernelStep(NamedTuple):
-    """:func:`~observer.natural.compiled.step_kernel.step_kernel`'s output by name: the status,
-    the counts (residuals, tangent LUs, position solves and iterations, Phi_d LUs, Newton
-    iterations), the step's ``z, zd, w, dw`` and kinematics ``q, qd, c, R``, the kinematics'
-    last factorization (``last_*``, if ``has_last``), the state's factorization packed in
-    ``extra`` and the contraction Newton observed (-1: none)."""
+class ModelSteps:
+    """A run of the model's steps on compiled kinematics (no Kalman terms, ``w = zd``), each
+    written by the step kernel into the rows of ``records``
+    (:func:`~observer.natural.compiled.step_kernel.model_step_into`): no arrays are returned
+    per step, and the kinematic state and its factorizations become objects only in
+    :meth:`settle`. The kinematics' last factorization is held in buffers meanwhile.
 
-    status: int
-    counts: np.ndarray
-    z: np.ndarray
-    zd: np.ndarray
-    w: np.ndarray
-    dw: np.ndarray
-    q: np.ndarray
-    qd: np.ndarray
-    c: np.ndarray
-    r: np.ndarray
-    last_lu: np.ndarray
-    last_piv: np.ndarray
-    last_lower: np.ndarray
-    has_last: bool
-    extra: np.ndarray
-    observed: float
-
-
-def first_try_model_step(kinematics: CompiledMatrixR, t: float, dt: float, state: tuple, z: np.ndarray,
-                         zd: np.ndarray, dw: np.ndarray, dw_step: np.ndarray | None, tangent: TangentBlocks,
-                         last: tuple, acceleration_tol: float, max_iter: int, first_theta: float
-                         ) -> KernelStep | None:
-    """The model's step from ``t - dt`` (no Kalman terms, ``w = zd``) as
-    :func:`compiled_trapezoidal_step` makes its first try with ``tangent``: the step kernel's
-    output where that try converged, else None.
-
-    ``state``: the start's ``(q, qd, c, R)``; ``last``: the kinematics' last factorization as
-    ``(lu, piv, lower, have)``; ``tangent``: blocks of ``n_i x n_i`` C-contiguous float arrays
-    (as :class:`~observer.integrator.TrapezoidalIntegrator` makes them; not copied). Nothing
-    is recorded (no counters, no factorization kept): on None the caller makes the step with
-    :func:`compiled_trapezoidal_step` from the same start, which tries again identically,
-    retries with a refreshed tangent and raises the step's errors.
+    ``records``: the run's :class:`~observer.integrator.StepRecords` arrays (``z, zd, zdd,
+    q, qd, c, r``, rows by step), written in place.
     """
-    k = kinematics
-    ni = z.size
-    drive, rate, acc, inputs = k._inputs_at(t)
-    q, qd, c, r = state
-    none = k._no_factor
-    k1, k2, c1, c2, d0 = _no_kalman_arguments(ni)
-    out = step_kernel(
-        k.compiled, float(t), float(dt), drive, rate, acc, inputs, q, qd, c, r, _f(z), _f(zd), _f(zd), _f(dw),
-        np.zeros(ni) if dw_step is None else _f(dw_step), k1, k2, c1, c2, False, d0, tangent.rkr, tangent.rcr,
-        False, q, qd, r, none.lu, none.piv, none.lower, *last,
-        float(acceleration_tol), int(max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter, float(first_theta))
-    return KernelStep(*out) if out[0] == CONVERGED else None
 
+    def __init__(self, kinematics: CompiledMatrixR, records: tuple[np.ndarray, ...]) -> None:
+        self.kinematics = kinematics
+        self.records = records
+        self.state_factor = tuple(np.empty_like(x) for x in (kinematics._no_factor.lu, kinematics._no_factor.piv,
+                                                              kinematics._no_factor.lower))
+        self.take_last_factor()
 
-def last_factor_arrays(kinematics: CompiledMatrixR, pending: KernelStep | None) -> tuple:
-    """The kinematics' last factorization as ``(lu, piv, lower, have)``: that of the step
-    ``pending`` (not yet recorded) if it made one, else the one the kinematics hold."""
-    if pending is not None and pending.has_last:
-        return pending.last_lu, pending.last_piv, pending.last_lower, True
-    have = isinstance(kinematics._last_factor, BlockFactor)
-    last = kinematics._last_factor if have else kinematics._no_factor
-    return last.lu, last.piv, last.lower, have
+    def take_last_factor(self) -> None:
+        """Start from the kinematics' own last factorization (after a step made elsewhere)."""
+        k = self.kinematics
+        self.has_last = isinstance(k._last_factor, BlockFactor)
+        last = k._last_factor if self.has_last else k._no_factor
+        self.last_factor = (last.lu.copy(), last.piv.copy(), last.lower.copy())
 
+    def first_try(self, i: int, t: float, dt: float, start: tuple, dw_step: np.ndarray | None, tangent: TangentBlocks,
+                  acceleration_tol: float, max_iter: int, first_theta: float) -> tuple[list[int], float] | None:
+        """The step from ``t - dt`` as :func:`compiled_trapezoidal_step` makes its first try with
+        ``tangent``, into row ``i``: its counts (those of the step kernel) and the contraction
+        Newton observed (-1: none), or None where that try did not converge (nothing is
+        written then, and the caller makes the step with :func:`compiled_trapezoidal_step`
+        from the same start, which tries again identically and raises the step's errors).
 
-def settled_state(kinematics: CompiledMatrixR, t: float, out: KernelStep) -> KinematicState:
-    """A converged first try's kinematic state, its factorization kept by the kinematics as
-    their last (what :func:`record_kernel_attempt` and :func:`converged_step_result` make of
-    a step, without the counters)."""
-    _keep_last_factor(kinematics, out)
-    return _kernel_state(kinematics, t, out)
+        ``start``: ``(q, qd, c, R, z, zd, dw)`` at ``t - dt`` (rows of ``records`` may be given);
+        ``tangent``: blocks of ``n_i x n_i`` C-contiguous float arrays (not copied).
+        """
+        k = self.kinematics
+        drive, rate, acc, inputs = k._inputs_at(t)
+        q, qd, c, r, z, zd, dw = start
+        status, counts, observed, self.has_last = model_step_into(
+            k.compiled, float(t), float(dt), drive, rate, acc, inputs, q, qd, c, r, z, zd, dw,
+            np.zeros(z.size) if dw_step is None else dw_step, tangent.rkr, tangent.rcr, *self.last_factor,
+            self.has_last, float(acceleration_tol), int(max_iter), CONTRACTION_LIMIT, k.tol, k.max_iter,
+            float(first_theta), i, *self.records, *self.state_factor)
+        if status != CONVERGED:
+            return None
+        counts = counts.tolist()
+        count_kinematics(k, counts)
+        return counts, observed
+
+    def settle(self, t: float, i: int) -> KinematicState:
+        """The kinematic state of row ``i`` (made at ``t`` by :meth:`first_try`) with its
+        factorization, as copies; the kinematics keep the last factorization as theirs."""
+        k = self.kinematics
+        if self.has_last:
+            k._last_factor = BlockFactor(k.compiled, *(x.copy() for x in self.last_factor))
+        _, _, _, q, qd, c, r = self.records
+        factor = BlockFactor(k.compiled, *(x.copy() for x in self.state_factor))
+        return KinematicState(t, q[i].copy(), qd[i].copy(), c[i].copy(), r[i].copy(), 0, factor)
 
 
 def record_kernel_attempt(k: CompiledMatrixR, out: tuple) -> None:
     """The kinematics' bookkeeping of one :func:`step_kernel` call: its last factorization
     and its counters (position solves and iterations, factorizations)."""
     _keep_last_factor(k, out)
-    count_kinematics(k, out)
+    count_kinematics(k, out[1].tolist())
 
 
 def _keep_last_factor(k: CompiledMatrixR, out: tuple) -> None:
@@ -189,10 +178,10 @@ def _keep_last_factor(k: CompiledMatrixR, out: tuple) -> None:
         k._last_factor = BlockFactor(k.compiled, l_lu, l_piv, l_lower)
 
 
-def count_kinematics(k: CompiledMatrixR, out: tuple) -> None:
+def count_kinematics(k: CompiledMatrixR, counts: list[int]) -> None:
     """The kinematics' counters take a :func:`step_kernel` call's position solves and
-    iterations and its factorizations of ``Phi_d``."""
-    _, _, solves, position_iterations, factorizations, _ = out[1].tolist()
+    iterations and its factorizations of ``Phi_d`` (``counts``: its counts, as a list)."""
+    _, _, solves, position_iterations, factorizations, _ = counts
     k.counters["position_solves"] += solves
     k.counters["position_iterations"] += position_iterations
     k.counters["factorizations"] += factorizations
@@ -248,9 +237,9 @@ def _m(x, rows: int, cols: int) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(x, dtype=float).reshape(rows, cols))
 
 
-def first_try_function(kinematics: MatrixR) -> Callable[..., KernelStep | None] | None:
-    """:func:`first_try_model_step` for compiled kinematics, None for the reference path."""
-    return first_try_model_step if isinstance(kinematics, CompiledMatrixR) else None
+def model_steps(kinematics: MatrixR, records: tuple[np.ndarray, ...]) -> ModelSteps | None:
+    """:class:`ModelSteps` into ``records`` for compiled kinematics, None for the reference path."""
+    return ModelSteps(kinematics, records) if isinstance(kinematics, CompiledMatrixR) else None
 
 
 def step_function(kinematics: MatrixR) -> Callable[..., StepResult]:

@@ -32,9 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from observer.compiled_trapezoidal import (
-    KernelStep, count_kinematics, first_try_function, last_factor_arrays, settled_state, step_function,
-)
+from observer.compiled_trapezoidal import model_steps, step_function
 from observer.natural.matrix_r import KinematicState, MatrixR
 from observer.trapezoidal import (  # noqa: F401  (re-exported: the integrator's vocabulary)
     DEFAULT_ACCELERATION_TOL, ROUNDOFF, Correction, NewtonError, StepResult, StepStart, TangentBlocks,
@@ -129,7 +127,7 @@ class TrapezoidalIntegrator:
     # -------------------------------------------------------------------------------
     def _stiffness_damping(self, state: KinematicState) -> TangentBlocks:
         """The force part of Eq. (20), ``R^T K R`` and ``R^T C R`` (module docstring), as
-        C-contiguous float arrays (what :func:`~observer.compiled_trapezoidal.first_try_model_step`
+        C-contiguous float arrays (what :class:`~observer.compiled_trapezoidal.ModelSteps`
         takes as they are)."""
         self.counters["tangent_evaluations"] += 1
         _, rkr, rcr = self.kinematics.projected_stiffness_damping(state, self.fd_step)
@@ -176,61 +174,72 @@ class TrapezoidalIntegrator:
         where each arrived.
 
         The same steps as as many calls of :meth:`step`, to the last bit, with the same
-        counters. On compiled kinematics, a step whose first try converges goes from one step
-        kernel call to the next (:func:`~observer.compiled_trapezoidal.first_try_model_step`):
-        its kinematic state and factorizations become objects only where a step of
-        :meth:`step` follows, and at the end. Any other step (a retry, an error), and every
-        step on the reference path, is :meth:`step` itself. Where a step (or ``set_inputs``)
-        raises, the integrator is left at the last step made, as :meth:`step` leaves it.
+        counters. On compiled kinematics, a step whose first try converges is one kernel call
+        that writes the step into its row of the records
+        (:class:`~observer.compiled_trapezoidal.ModelSteps`), and the next step starts from
+        that row: the kinematic state and its factorizations become objects only where a
+        step of :meth:`step` follows, and at the end. Any other step (a retry, an error), and
+        every step on the reference path, is :meth:`step` itself. Where a step (or
+        ``set_inputs``) raises, the integrator is left at the last step made, as :meth:`step`
+        leaves it.
         """
         if steps < 0:
             raise ValueError(f"steps = {steps!r} must not be negative")
         records = StepRecords.empty(steps, self.state.q.size, self.z.size)
-        first_try = first_try_function(self.kinematics)
-        pending = None     # the last first try, while self.state and the kinematics' factorization wait
+        run = model_steps(self.kinematics, (records.z, records.zd, records.zdd, records.q, records.qd, records.c,
+                                            records.r))
+        pending = -1     # the row of the last first try, while self.state and the factorizations wait
         try:
             for i in range(steps):
                 t_new = self.t + self.dt
                 if set_inputs is not None:
                     set_inputs(self.counters["steps"] + 1, t_new)
-                out = None
-                if first_try is not None and self._stiffness is not None:
-                    s = self.state if pending is None else pending
-                    out = first_try(self.kinematics, t_new, self.dt, (s.q, s.qd, s.c, s.r), self.z, self.zd, self.zdd,
-                                    extrapolated_dw_step(self.zdd, self._zdd_previous), self._stiffness,
-                                    last_factor_arrays(self.kinematics, pending), self.acceleration_tol, self.max_iter,
-                                    first_contraction(self._newton_rate))
-                if out is None:
-                    self._settle(pending)
-                    pending = None
+                made = None
+                if run is not None and self._stiffness is not None:
+                    s = self.state
+                    start = ((s.q, s.qd, s.c, s.r) if pending < 0 else
+                             (records.q[pending], records.qd[pending], records.c[pending], records.r[pending]))
+                    made = run.first_try(i, t_new, self.dt, start + (self.z, self.zd, self.zdd),
+                                         extrapolated_dw_step(self.zdd, self._zdd_previous), self._stiffness,
+                                         self.acceleration_tol, self.max_iter, first_contraction(self._newton_rate))
+                if made is None:
+                    self._settle(run, pending)
+                    pending = -1
                     self.step()
+                    if run is not None:
+                        run.take_last_factor()
                     s = self.state
                     records.put(i, self.t, s.q, s.qd, s.c, s.r, self.z, self.zd, self.zdd)
                 else:
-                    self._commit_first_try(t_new, out)
-                    pending = out
-                    records.put(i, t_new, out.q, out.qd, out.c, out.r, out.z, out.zd, out.dw)
+                    records.t[i] = t_new
+                    self._commit_first_try(t_new, *made, records.z[i], records.zd[i], records.zdd[i])
+                    pending = i
         finally:
-            self._settle(pending)
+            self._settle(run, pending)
         return records
 
-    def _commit_first_try(self, t_new: float, out: KernelStep) -> None:
-        """:meth:`_commit` of a converged first try, without its result objects (the state waits)."""
-        residuals, tangent_lus, _, _, _, iterations = out.counts.tolist()
+    def _commit_first_try(self, t_new: float, counts: list[int], observed: float, z: np.ndarray, zd: np.ndarray,
+                          zdd: np.ndarray) -> None:
+        """:meth:`_commit` of a converged first try (its ``z, zd, zdd`` rows of the records),
+        without its result objects (the state waits)."""
+        residuals, tangent_lus, _, _, _, iterations = counts
         self.counters["steps"] += 1
         self.counters["newton_iterations"] += iterations
         self.counters["residual_evaluations"] += residuals
         self.counters["tangent_factorizations"] += tangent_lus
-        count_kinematics(self.kinematics, out)
-        if out.observed >= 0.0:
-            self._newton_rate = float(out.observed)
+        if observed >= 0.0:
+            self._newton_rate = float(observed)
         self._zdd_previous = self.zdd
-        self.t, self.z, self.zd, self.zdd = t_new, out.z, out.zd, out.dw
+        self.t, self.z, self.zd, self.zdd = t_new, z, zd, zdd
 
-    def _settle(self, pending: KernelStep | None) -> None:
-        """The pending first try's state and factorizations become objects."""
-        if pending is not None:
-            self.state = settled_state(self.kinematics, self.t, pending)
+    def _settle(self, run, pending: int) -> None:
+        """The pending first try's state and factorizations become objects, and z, zd, zdd
+        copies of its row (nothing of the integrator refers to the records then)."""
+        if pending >= 0:
+            self.state = run.settle(self.t, pending)
+            self.z, self.zd, self.zdd = self.z.copy(), self.zd.copy(), self.zdd.copy()
+            if self._zdd_previous is not None:
+                self._zdd_previous = self._zdd_previous.copy()
 
     def _step_impl(self, t_new: float) -> StepResult:
         start = StepStart(self.t, self.state, self.z, self.zd, self.zd, self.zdd,

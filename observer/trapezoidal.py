@@ -307,9 +307,9 @@ class TangentBlocks(NamedTuple):
     rcr: np.ndarray
 
 
-@dataclass(frozen=True)
-class StepResult:
-    """The end of a step at ``t`` and what it cost."""
+class StepResult(NamedTuple):
+    """The end of a step at ``t`` and what it cost (immutable; a named tuple, made once per
+    step: a frozen dataclass of these fields cost 2.8 us to build, this 0.7 us)."""
 
     t: float
     state: KinematicState

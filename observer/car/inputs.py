@@ -38,9 +38,13 @@ class InputSample:
     rear_torque_N_m: float
 
     def __post_init__(self) -> None:
+        isfinite = math.isfinite     # math's: a fifth of numpy's cost on a float, once per update
+        if (isfinite(self.t) and isfinite(self.rack_m) and isfinite(self.rack_rate_m_per_s)
+                and isfinite(self.rack_acceleration_m_per_s2) and isfinite(self.rear_torque_N_m)):
+            return
         for name in ("t", "rack_m", "rack_rate_m_per_s", "rack_acceleration_m_per_s2", "rear_torque_N_m"):
             value = getattr(self, name)
-            if not math.isfinite(value):     # math's: a fifth of numpy's cost on a float, once per update
+            if not math.isfinite(value):
                 raise InputError(f"input {name} = {value!r} at t = {self.t!r} s must be finite")
 
 
@@ -83,6 +87,8 @@ class InputSignals:
         if self._source is not None:
             return self._source(t)
         cur, prev = self._current, self._previous
+        if t == cur.t:           # the usual case, at once
+            return cur
         span = 1e-9 * max(1.0, abs(t))
         if abs(t - cur.t) <= span:
             return cur

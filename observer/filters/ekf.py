@@ -678,7 +678,7 @@ class EKFObserver:
         have_last = isinstance(k._last_factor, BlockFactor)
         last = k._last_factor if have_last else k._no_factor
         a = step.tangent.a if hasattr(step.tangent, "a") else self._blocks.a
-        y = np.concatenate([np.asarray(value, dtype=float) for value in sample.values()])
+        y = _sample_vector(sample)
         bound = self.gate.sigmas if self.gate.enabled else np.inf
         c = np.ascontiguousarray
         f = s.factor
@@ -791,7 +791,7 @@ class EKFObserver:
         """
         k, blocks = self.kinematics, self._blocks
         index, r_d, names = self._coordinate_stack(tuple(sample))
-        y = np.concatenate([np.asarray(v, dtype=float) for v in sample.values()])
+        y = _sample_vector(sample)
         bound = self.gate.sigmas if self.gate.enabled else np.inf
         c = np.ascontiguousarray
         status, prior_counts, innovation_arrays, used, p_new, scale, out = coordinate_update(
@@ -801,9 +801,10 @@ class EKFObserver:
         if status != DONE:
             return None
         # the bookkeeping of the general path: the prediction's kinematics, then the step
+        position_iterations, factorizations = prior_counts.tolist()
         k.counters["position_solves"] += 1
-        k.counters["position_iterations"] += int(prior_counts[0])
-        k.counters["factorizations"] += int(prior_counts[1])
+        k.counters["position_iterations"] += position_iterations
+        k.counters["factorizations"] += factorizations
         record_kernel_attempt(k, out)      # the kinematics' last factorization: the prediction's or a later trial's
         step = converged_step_result(k, t, out, blocks, False, int(out[1][5]), out[1])
         self.counters["residual_evaluations"] += step.residual_evaluations
@@ -1044,6 +1045,14 @@ class TwoSizeObserver(EKFObserver):
         self.counters["residual_evaluations"] += result.residual_evaluations
         return StepResult(result.t, result.state, result.z, result.zd, result.w, result.dw, result.iterations,
                           result.residual_evaluations, result.factorizations, self._blocks, False, result.newton_rate)
+
+
+def _sample_vector(sample: dict[str, np.ndarray]) -> np.ndarray:
+    """A checked sample's values (:func:`~observer.sensors.measurement.check_sample`: float
+    arrays) as one contiguous vector, in its sensors' order; a single sensor's not copied."""
+    if len(sample) == 1:
+        return np.ascontiguousarray(next(iter(sample.values())))
+    return np.concatenate(list(sample.values()))
 
 
 def _rejections(innov: Innovation, used: np.ndarray, bound: float) -> tuple[Rejection, ...]:

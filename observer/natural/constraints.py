@@ -151,7 +151,7 @@ class QuadraticConstraints:
         """``f(t), df/dt, d2f/dt2`` (rows) of each driver, in row order (columns): ``(3, drivers)``."""
         values = np.empty((3, len(self._driver_rows)))
         for column, row in enumerate(self._driver_rows):
-            values[:, column] = self._drivers[row](t)
+            values[0, column], values[1, column], values[2, column] = self._drivers[row](t)
         return values
 
     def phi(self, q: np.ndarray, t: float) -> np.ndarray:

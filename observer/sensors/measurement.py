@@ -256,24 +256,26 @@ def check_sample(sample: Mapping[str, np.ndarray] | np.ndarray | None, sensors: 
         if len(sensors) != 1:
             raise MeasurementError(f"measurement at t = {t:.6f} s is an array, but the observer has "
                                    f"{len(sensors)} sensors {list(sensors)}: give {{sensor: values}}")
-        sample = {next(iter(sensors)): sample}
+        name, sensor = next(iter(sensors.items()))
+        return {name: _checked_values(name, sensor, sample, t)}
     unknown = [k for k in sample if k not in sensors]
     if unknown:
         raise MeasurementError(f"measurement at t = {t:.6f} s names unknown sensor {unknown[0]!r}; "
                                f"the observer has {list(sensors)}")
-    out = {}
-    for name, sensor in sensors.items():
-        if name not in sample or sample[name] is None:
-            continue
-        try:
-            value = np.asarray(sample[name], dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise MeasurementError(f"measurement of {name!r} at t = {t:.6f} s is not numeric: {exc}") from None
-        if value.shape != (sensor.info.size,):
-            raise MeasurementError(f"measurement of {name!r} at t = {t:.6f} s has shape {value.shape}, "
-                                   f"the sensor has {sensor.info.size} channels {sensor.info.channels}")
-        out[name] = value
-    return out
+    return {name: _checked_values(name, sensor, sample[name], t) for name, sensor in sensors.items()
+            if name in sample and sample[name] is not None}
+
+
+def _checked_values(name: str, sensor: Sensor, values, t: float) -> np.ndarray:
+    """One sensor's values of a sample as a float array of its size (:func:`check_sample`)."""
+    try:
+        value = np.asarray(values, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise MeasurementError(f"measurement of {name!r} at t = {t:.6f} s is not numeric: {exc}") from None
+    if value.shape != (sensor.info.size,):
+        raise MeasurementError(f"measurement of {name!r} at t = {t:.6f} s has shape {value.shape}, "
+                               f"the sensor has {sensor.info.size} channels {sensor.info.channels}")
+    return value
 
 
 def sensor_table(sensors: Sequence[Sensor]) -> dict[str, Sensor]:

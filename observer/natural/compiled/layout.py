@@ -217,7 +217,8 @@ class ForceArrays(NamedTuple):
             if len(values) != count:
                 raise ValueError(f"the force inputs at t = {t!r} s: the group at offset {offset} gave "
                                  f"{len(values)} values for its {count}")
-            out[offset:offset + count] = values
+            for i, value in enumerate(values):     # a few values: cheaper than a slice from a list
+                out[offset + i] = value
         return out
 
 

@@ -173,6 +173,44 @@ def step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs,
             np.concatenate((last_lu, last_piv.astype(np.float64), last_lower)), observed)
 
 
+@njit(cache=True)
+def model_step_into(cs, t, dt, drive, drive_rate, drive_acc, inputs, q_s, qd_s, c_s, r_s, z_s, zd_s, dw_s, dw_step,
+                    rkr, rcr, l_lu, l_piv, l_lower, has_last, acc_tol, max_iter, contraction, pos_tol, pos_max_iter,
+                    first_theta, i, rec_z, rec_zd, rec_zdd, rec_q, rec_qd, rec_c, rec_r, s_lu, s_piv, s_lower):
+    """The model's step from ``t - dt`` (no Kalman terms, ``w = zd``) as :func:`step_kernel`
+    makes it, with its results written in place instead of returned (a run of model steps,
+    :meth:`observer.integrator.TrapezoidalIntegrator.advance`).
+
+    Where the step converged: row ``i`` of ``rec_*`` takes its ``z, zd, dw`` and ``q, qd, c, R``;
+    ``s_lu, s_piv, s_lower`` its state's factorization of ``Phi_d``; ``l_lu, l_piv, l_lower``
+    the kinematics' last factorization, if the step made one. Nothing is written otherwise.
+
+    Returns
+    -------
+    status, counts (those of :func:`step_kernel`), the contraction Newton observed (-1: none),
+    and whether the kinematics now have a last factorization
+    """
+    ni = z_s.size
+    no = ni < 0                     # a run-time False (a literal would compile step_kernel again)
+    none_k, none_c = np.zeros((ni, 0)), np.zeros((0, ni))
+    out = step_kernel(cs, t, dt, drive, drive_rate, drive_acc, inputs, q_s, qd_s, c_s, r_s, z_s, zd_s, zd_s, dw_s,
+                      dw_step, none_k, none_k, none_c, none_c, no, np.zeros(0), rkr, rcr,
+                      no, q_s, qd_s, r_s, l_lu, l_piv, l_lower, l_lu, l_piv, l_lower, has_last,
+                      acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta)
+    status, counts, z, zd, _, dw, q, qd, c, r, lu, piv, lower, have, extra, observed = out
+    if status != CONVERGED:
+        return status, counts, observed, has_last
+    rec_z[i], rec_zd[i], rec_zdd[i] = z, zd, dw
+    rec_q[i], rec_qd[i], rec_c[i], rec_r[i] = q, qd, c, r
+    l_lu[:], l_piv[:], l_lower[:] = lu, piv, lower
+    nlu, npiv = s_lu.size, s_piv.size
+    s_lu[:] = extra[:nlu]
+    for k in range(npiv):
+        s_piv[k] = np.int64(extra[nlu + k])
+    s_lower[:] = extra[nlu + npiv:]
+    return status, counts, observed, have
+
+
 def warm_up_step(cs, q, qd, c, r, z, drive, inputs, factor) -> None:
     """Run :func:`step_kernel` once (a model step of 1 ms from ``q``, zero inputs) to compile it."""
     ni = r.shape[1]
@@ -182,3 +220,8 @@ def warm_up_step(cs, q, qd, c, r, z, drive, inputs, factor) -> None:
                 no, no, np.zeros((0, ni)), np.zeros((0, ni)), False, np.zeros(0), eye, eye,
                 False, q, qd, r, factor.lu, factor.piv, factor.lower, factor.lu, factor.piv, factor.lower, False,
                 DEFAULT_ACCELERATION_TOL, 1, CONTRACTION_LIMIT, 1e-11, 1, 0.5)
+    records = [np.zeros((1,) + np.shape(x)) for x in (z, z, z, q, qd, c, r)]
+    lu, piv, lower = factor.lu.copy(), factor.piv.copy(), factor.lower.copy()
+    model_step_into(cs, 0.0, 1e-3, drive, drive, drive, inputs, q, qd, c, r, z, zeros, zeros, zeros, eye, eye,
+                    lu, piv, lower, False, DEFAULT_ACCELERATION_TOL, 1, CONTRACTION_LIMIT, 1e-11, 1, 0.5,
+                    0, *records, lu.copy(), piv.copy(), lower.copy())
