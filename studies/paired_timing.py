@@ -36,6 +36,7 @@ work tree. Writes ``--out`` (default ``results/paired_timing/``): ``summary.json
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import time
 from collections.abc import Callable
@@ -92,28 +93,42 @@ class Revision:
         return self.parameters.load_parameters().with_extra_chassis_mass(self.parameters.MODEL_EXTRA_MASS_KG)
 
 
-def paired_updates(observers: tuple, feed: Callable[[int], tuple], steps: int) -> dict:
-    """Update both ``observers`` with ``feed(k) = (t, y, (u_base, u_new))`` for k = 1..steps,
-    one of each in turn; per update and observer, the latency and the CPU time with the
-    deferred work, and the largest differences of their estimates."""
-    latency, cpu = np.zeros((2, steps)), np.zeros((2, steps))
+def paired_calls(subjects: tuple, count: int, calls: Callable[[int], tuple], after: Callable | None,
+                 differences: Callable[[object, object], tuple[float, float]]) -> dict:
+    """For k = 0..count-1, ``calls(k)``'s two calls (of the base's subject, then the new's;
+    no arguments), one of each in turn, the order alternating from k to k: each call's
+    latency, its CPU time with ``after(subject)`` (None: nothing after), and the largest
+    ``differences(base, new)`` (state, covariance) over the run."""
+    latency, cpu = np.zeros((2, count)), np.zeros((2, count))
     state_diff, p_diff = 0.0, 0.0
     clock, cpu_clock = time.perf_counter, time.process_time
     with threadpool_limits(limits=1, user_api="blas"):
-        for k in range(steps):
-            t, y, inputs = feed(k + 1)
+        for k in range(count):
+            call = calls(k)
             for i in ((0, 1) if k % 2 else (1, 0)):
-                obs = observers[i]
                 start, start_cpu = clock(), cpu_clock()
-                obs.update(t, y, inputs[i])
+                call[i]()
                 latency[i, k] = clock() - start
-                obs.run_deferred()
+                if after is not None:
+                    after(subjects[i])
                 cpu[i, k] = cpu_clock() - start_cpu
-            a, b = observers
-            state_diff = max(state_diff, float(np.abs(a.z - b.z).max()), float(np.abs(a.w - b.w).max()))
-            p_diff = max(p_diff, float(np.abs(a.p - b.p).max()))
+            state, covariance = differences(*subjects)
+            state_diff, p_diff = max(state_diff, state), max(p_diff, covariance)
     return {"latency_s": latency, "cpu_s": cpu, "max_state_difference": state_diff,
-            "max_covariance_difference": p_diff, "counters_equal": observers[0].counters == observers[1].counters}
+            "max_covariance_difference": p_diff, "counters_equal": subjects[0].counters == subjects[1].counters}
+
+
+def paired_updates(observers: tuple, feed: Callable[[int], tuple], steps: int) -> dict:
+    """Update both ``observers`` with ``feed(k) = (t, y, (u_base, u_new))`` for k = 1..steps,
+    one of each in turn (:func:`paired_calls`; each update's CPU time with its deferred work)."""
+    def calls(k: int) -> tuple:
+        t, y, inputs = feed(k + 1)
+        return tuple(functools.partial(obs.update, t, y, u) for obs, u in zip(observers, inputs))
+
+    def differences(a, b) -> tuple[float, float]:
+        return max(float(np.abs(a.z - b.z).max()), float(np.abs(a.w - b.w).max())), float(np.abs(a.p - b.p).max())
+
+    return paired_calls(observers, steps, calls, lambda obs: obs.run_deferred(), differences)
 
 
 def _paper_run(revisions: tuple[Revision, Revision], truth) -> dict:
@@ -125,34 +140,28 @@ def _paper_run(revisions: tuple[Revision, Revision], truth) -> dict:
 
 def _model_run(revisions: tuple[Revision, Revision], steps: int) -> dict:
     """Both revisions' model runs from their static equilibrium, one block of steps of each in turn."""
-    runs = []
+    integrators, setters = [], []
     for rev in revisions:
         car = rev.model.build_car(rev.parameters.load_parameters(), compiled=True)
         maneuver = rev.maneuver.load_maneuver()
         car.inputs.set(rev.inputs.maneuver_inputs(maneuver, 0.0))
         z0 = rev.simulate.model_static_state(car)
-        integ = rev.integrator.TrapezoidalIntegrator(car.kinematics, z0, np.zeros(z0.size), 1e-3)
+        integrators.append(rev.integrator.TrapezoidalIntegrator(car.kinematics, z0, np.zeros(z0.size), 1e-3))
 
         def set_inputs(k: int, t: float, car=car, rev=rev, maneuver=maneuver) -> None:
             car.inputs.set(rev.inputs.maneuver_inputs(maneuver, k * 1e-3))
 
-        runs.append((integ, set_inputs, rev.simulate.MODEL_BLOCK_STEPS))
-    blocks = -(-steps // runs[1][2])
-    latency, cpu = np.zeros((2, blocks)), np.zeros((2, blocks))
-    state_diff = 0.0
-    clock, cpu_clock = time.perf_counter, time.process_time
-    with threadpool_limits(limits=1, user_api="blas"):
-        for k in range(blocks):
-            size = min(runs[1][2], steps - k * runs[1][2])
-            for i in ((0, 1) if k % 2 else (1, 0)):
-                integ, set_inputs, _ = runs[i]
-                start, start_cpu = clock(), cpu_clock()
-                integ.advance(size, set_inputs)
-                latency[i, k], cpu[i, k] = clock() - start, cpu_clock() - start_cpu
-            a, b = runs[0][0], runs[1][0]
-            state_diff = max(state_diff, float(np.abs(a.z - b.z).max()), float(np.abs(a.zd - b.zd).max()))
-    return {"latency_s": latency, "cpu_s": cpu, "max_state_difference": state_diff, "max_covariance_difference": 0.0,
-            "counters_equal": runs[0][0].counters == runs[1][0].counters}
+        setters.append(set_inputs)
+    block = revisions[1].simulate.MODEL_BLOCK_STEPS
+
+    def calls(k: int) -> tuple:
+        size = min(block, steps - k * block)
+        return tuple(functools.partial(integ.advance, size, s) for integ, s in zip(integrators, setters))
+
+    def differences(a, b) -> tuple[float, float]:
+        return max(float(np.abs(a.z - b.z).max()), float(np.abs(a.zd - b.zd).max())), 0.0
+
+    return paired_calls(tuple(integrators), -(-steps // block), calls, None, differences)
 
 
 def _esc_run(revisions: tuple[Revision, Revision], truth, seed: int) -> dict:
