@@ -35,8 +35,8 @@ import numpy as np
 from observer.compiled_trapezoidal import model_steps, step_function
 from observer.natural.matrix_r import KinematicState, MatrixR
 from observer.trapezoidal import (  # noqa: F401  (re-exported: the integrator's vocabulary)
-    DEFAULT_ACCELERATION_TOL, ROUNDOFF, Correction, NewtonError, StepResult, StepStart, TangentBlocks,
-    extrapolated_dw_step, first_contraction, newton, position_tolerance, predict_positions, trapezoidal_step,
+    DEFAULT_ACCELERATION_TOL, REFERENCE_DT, ROUNDOFF, Correction, NewtonError, StepResult, StepStart, TangentBlocks,
+    default_acceleration_tol, extrapolated_dw_step, first_contraction, newton, position_tolerance, predict_positions, trapezoidal_step,
 )
 
 
@@ -86,7 +86,9 @@ class TrapezoidalIntegrator:
         Initial time.
     acceleration_tol
         Newton tolerance on the leftover in the accelerations (m/s^2, rad/s^2), turned
-        into one on the position correction by :func:`position_tolerance`.
+        into one on the position correction by :func:`position_tolerance`; None (the
+        default): :func:`default_acceleration_tol` of ``dt``, 1e-4 at 1 ms and above, shrinking
+        with dt^2 below, so that the run stays at second order in dt.
     max_iter
         Newton iterations per try, a cap and not a cost (1-3 is usual); a try that stalls
         (a correction, in units of the tolerance, shrinking by less than 0.8) refreshes the
@@ -102,7 +104,7 @@ class TrapezoidalIntegrator:
     zd0: np.ndarray
     dt: float
     t0: float = 0.0
-    acceleration_tol: float = DEFAULT_ACCELERATION_TOL
+    acceleration_tol: float | None = None
     max_iter: int = 60
     fd_step: float = 1e-7
     counters: dict[str, int] = field(default_factory=lambda: {
@@ -112,6 +114,8 @@ class TrapezoidalIntegrator:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.dt) and self.dt > 0.0):
             raise ValueError(f"time step dt = {self.dt!r} must be positive")
+        if self.acceleration_tol is None:
+            self.acceleration_tol = default_acceleration_tol(self.dt)
         if not (np.isfinite(self.acceleration_tol) and self.acceleration_tol > 0.0):
             raise ValueError(f"acceleration_tol = {self.acceleration_tol!r} must be positive")
         q_guess = self.kinematics.system.coordinates.initial_vector()

@@ -62,10 +62,12 @@ class NewtonError(RuntimeError):
 #: a position correction below ROUNDOFF |z| is floating-point noise, not information
 ROUNDOFF = 16.0 * np.finfo(float).eps
 
-#: default Newton tolerance on the leftover in the accelerations, m/s^2 or rad/s^2: a
-#: millionth of g or less on the car's bodies, and below the trapezoidal rule's own error
-#: at 0.25 ms on the four-bar (tests/test_integrator_convergence.py)
+#: default Newton tolerance on the leftover in the accelerations, m/s^2 or rad/s^2, at a
+#: step of :data:`REFERENCE_DT` and above: a millionth of g or less on the car's bodies
+#: (:func:`default_acceleration_tol` scales it down for smaller steps)
 DEFAULT_ACCELERATION_TOL = 1e-4
+#: the step, s, below which :func:`default_acceleration_tol` shrinks with dt^2: the paper's 1 ms
+REFERENCE_DT = 1e-3
 
 #: a step's Newton gives up (and refreshes its tangent once) when a correction, in units of
 #: the tolerance, shrinks by less than this
@@ -86,6 +88,24 @@ def position_tolerance(acceleration_tol: float, dt: float, z: np.ndarray) -> np.
     the second term being the floor below which a correction is rounding noise.
     """
     return np.maximum(0.25 * acceleration_tol * dt**2, ROUNDOFF * np.abs(z))
+
+
+def default_acceleration_tol(dt: float) -> float:
+    """The model's default Newton tolerance on the accelerations at a step ``dt``::
+
+        acceleration_tol = DEFAULT_ACCELERATION_TOL min(1, (dt / REFERENCE_DT)^2)
+
+    A step's leftover ``delta`` in ``z_{n+1}`` is a leftover ``4 delta / dt^2`` in the
+    accelerations (:func:`position_tolerance`). Leftovers of one sign over many steps, as a
+    first correction accepted within its tolerance leaves them (the prediction's error is
+    smooth in t), act on the run as an acceleration error of up to ``acceleration_tol``
+    whose effect at a time T does not shrink with dt, while the trapezoidal rule's error
+    falls as dt^2. At a fixed tolerance of 1e-4 the four-bar's error at 10 s thus fell at
+    order 1.42 from 0.5 to 0.25 ms (tests/test_integrator_convergence.py). Scaled with
+    dt^2 below 1 ms, the leftovers' share of the error stays what it is at 1 ms, and the
+    Newton iterations per step stay the same (1.32 on the four-bar at 1, 0.5 and 0.25 ms).
+    """
+    return DEFAULT_ACCELERATION_TOL * min(1.0, (dt / REFERENCE_DT) ** 2)
 
 
 def predict_positions(z: np.ndarray, zd: np.ndarray, zdd: np.ndarray, zdd_previous: np.ndarray | None,

@@ -4,15 +4,22 @@ The Newton-Raphson of each step stops on the leftover in the accelerations
 (:func:`observer.integrator.position_tolerance`), not on a fixed correction in z: with a
 fixed |dz| < 1e-9 the leftover in the accelerations is 4 |dz| / dt^2, and the four-bar's
 error at 10 s grew from 4.5e-4 rad at 1 ms to 0.027 rad at 0.5 ms and 11.5 rad at
-0.25 ms. The reference is an independent integrator: scipy's DOP853 at rtol 1e-13 on
-Eq. (6), ``zdd = Mbar^{-1} Qbar``.
+0.25 ms. A fixed tolerance on the accelerations is not enough either: leftovers of one
+sign act as an acceleration error whose effect does not shrink with dt, and at 1e-4 the
+error at 10 s fell at order 1.42 from 0.5 to 0.25 ms. The default tolerance therefore
+shrinks with dt^2 below 1 ms (:func:`observer.trapezoidal.default_acceleration_tol`). The
+reference is an independent integrator: scipy's DOP853 at rtol 1e-13 on Eq. (6),
+``zdd = Mbar^{-1} Qbar``.
 """
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from observer.integrator import ROUNDOFF, TrapezoidalIntegrator, newton, position_tolerance, predict_positions
+from observer.integrator import (
+    DEFAULT_ACCELERATION_TOL, ROUNDOFF, TrapezoidalIntegrator, default_acceleration_tol, newton, position_tolerance,
+    predict_positions,
+)
 from observer.natural.mechanisms import four_bar
 
 THETA0 = np.pi / 2
@@ -56,10 +63,23 @@ def test_four_bar_without_spring_converges_at_second_order_over_one_second():
 
 @pytest.mark.slow
 def test_four_bar_without_spring_converges_at_second_order_over_ten_seconds():
-    """The issue's case. Measured: 4.7e-3, 2.3e-4, 5.8e-5, 1.5e-5 rad; orders 1.88, 1.96, 1.98."""
+    """The issue's case. Measured: 5.9e-3, 2.29e-4, 5.86e-5, 1.48e-5 rad; orders 2.02, 1.97,
+    1.98 (at a fixed 1e-4: 5.0e-5 and 1.86e-5 at 0.5 and 0.25 ms, order 1.42; at 1e-8: 2.40e-4,
+    6.0e-5, 1.50e-5)."""
     errors = _errors(10.0)
     orders = _orders(errors)
     assert np.all((orders > 1.8) & (orders < 2.2)), (errors, orders)
+
+
+def test_default_tolerance_is_fixed_down_to_1_ms_and_shrinks_with_dt_squared_below():
+    assert default_acceleration_tol(5e-3) == default_acceleration_tol(1e-3) == DEFAULT_ACCELERATION_TOL
+    assert default_acceleration_tol(2.5e-4) == pytest.approx(DEFAULT_ACCELERATION_TOL / 16)
+    dt = 5e-4
+    mech = four_bar(spring=False)
+    assert TrapezoidalIntegrator(mech.kinematics, np.array([THETA0]), np.zeros(1), dt).acceleration_tol == \
+        pytest.approx(DEFAULT_ACCELERATION_TOL / 4)
+    assert TrapezoidalIntegrator(mech.kinematics, np.array([THETA0]), np.zeros(1), dt,
+                                 acceleration_tol=1e-3).acceleration_tol == 1e-3
 
 
 def test_position_tolerance_is_the_acceleration_tolerance_over_4_dt2_with_a_roundoff_floor():

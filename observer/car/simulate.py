@@ -16,7 +16,7 @@ from threadpoolctl import threadpool_limits
 from observer.car.inputs import InputError, InputSample, maneuver_inputs
 from observer.car.model import CarModel, build_car
 from observer.car.sensors import bias_states, car_sensors
-from observer.integrator import DEFAULT_ACCELERATION_TOL, NewtonError, TrapezoidalIntegrator
+from observer.integrator import NewtonError, TrapezoidalIntegrator
 from observer.natural.matrix_r import KinematicState, PositionProblemError
 from observer.sensors.measurement import MeasurementPoint, sensor_output
 from observer.natural.statics import static_equilibrium
@@ -110,11 +110,13 @@ def simulate_model(
     dt: float = 1e-3,
     t_end: float | None = None,
     z0: np.ndarray | None = None,
-    acceleration_tol: float = DEFAULT_ACCELERATION_TOL,
+    acceleration_tol: float | None = None,
     compiled: bool = True,
 ) -> VehicleRun:
     """The in-house model from rest (its static equilibrium, or ``z0``) over the maneuver.
 
+    ``acceleration_tol``: Newton's tolerance on the accelerations, None for the integrator's
+    default at ``dt`` (:func:`observer.trapezoidal.default_acceleration_tol`).
     ``compiled``: on the compiled kernels (default) or the numpy reference (:func:`build_car`).
 
     Raises
