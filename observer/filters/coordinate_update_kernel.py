@@ -33,9 +33,9 @@ from numba import njit
 import observer.kernel_cache  # noqa: F401  (the stamp over every kernel source, before the first njit)
 from observer.filters.gated_measurement_kernel import gated_measurement
 from observer.natural.compiled import kinematic_kernels as kk
-from observer.natural.compiled.dense_kernels import matvec
+from observer.natural.compiled.dense_kernels import is_positive_definite, matvec
 from observer.natural.compiled.step_kernel import (
-    CONVERGED, _predicted_configuration, _predicted_positions, step_kernel,
+    CONVERGED, _predicted_configuration, _predicted_positions, linearized_dw_step_from, step_kernel,
 )
 
 #: coordinate_update's status codes
@@ -58,8 +58,10 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     -------
     status, (position iterations, factorizations) of the prediction's kinematics, the
     innovation ``(present, nu, s, standardized, accepted, nis)``, ``used``, ``p_new``,
-    ``scale`` and the step kernel's output (whose last factorization is the prediction's
-    where no trial point after the first solved its kinematics).
+    ``scale``, the step kernel's output (whose last factorization is the prediction's
+    where no trial point after the first solved its kinematics) and whether ``p_new`` is
+    positive definite (:func:`~observer.natural.compiled.dense_kernels.is_positive_definite`,
+    the observer's test of a new P, made here; False where the update is not done).
     """
     ni = z_s.size
     yes, no = _flags(ni)
@@ -87,7 +89,7 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
     innovation = (present, nu, s, standardized, accepted, nis)
     no_step = step_kernel_empty(ni)
     if status != kk.CONVERGED or not ok or used.size == 0:
-        return GENERAL_PATH, prior_counts, innovation, used, p_new, scale, no_step
+        return GENERAL_PATH, prior_counts, innovation, used, p_new, scale, no_step, False
     # ---- the step with the Kalman terms of the used channels
     k1, k2 = np.ascontiguousarray(gain[:ni]), np.ascontiguousarray(gain[ni:2 * ni])
     c1u = np.empty((used.size, ni))
@@ -99,8 +101,9 @@ def coordinate_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
                       yes, q_p, qd_p, r_p, lu_p, piv_p, lower_p,
                       lu_p, piv_p, lower_p, yes,
                       acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta)
-    code = DONE if out[0] == CONVERGED else GENERAL_PATH
-    return code, prior_counts, innovation, used, p_new, scale, out
+    if out[0] != CONVERGED:
+        return GENERAL_PATH, prior_counts, innovation, used, p_new, scale, out, False
+    return DONE, prior_counts, innovation, used, p_new, scale, out, is_positive_definite(p_new)
 
 
 @njit(cache=True)
@@ -123,15 +126,26 @@ def step_kernel_empty(ni):
 def model_step_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
                       q_s, qd_s, c_s, r_s, z_s, zd_s, w_s, dw_s, dw_step,
                       l_lu, l_piv, l_lower, has_last, p, f, q_d, rkr, rcr,
-                      acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta):
+                      acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta,
+                      linearized, last_z, last_w, last_dw, has_last_step, a_wz, a_ww, j_inverse):
     """The model's own step and ``P- = F P F^T + Q_d`` in one call (a discrete update's
     prediction, :meth:`~observer.filters.ekf.EKFObserver._discrete_update`).
 
-    Returns ``status`` (:data:`GENERAL_PATH` where Newton did not converge), ``P-`` and the
-    step kernel's output.
+    ``linearized``: the step's ``dw_step`` is the linearized prediction's, made here from the
+    step's start, the last step ``(last_z, last_w, last_dw)`` (read if ``has_last_step``)
+    and ``a_wz, a_ww, j_inverse`` (:func:`~observer.natural.compiled.step_kernel.linearized_dw_step_from`,
+    as the observer makes it on the general path); else ``dw_step`` as given.
+
+    Returns ``status`` (:data:`GENERAL_PATH` where Newton did not converge), ``P-``, the
+    step kernel's output and whether ``P-`` is positive definite
+    (:func:`~observer.natural.compiled.dense_kernels.is_positive_definite`, made here; False
+    where the step is not done).
     """
     ni = z_s.size
     _, no = _flags(ni)
+    if linearized:
+        dw_step = linearized_dw_step_from(z_s, zd_s, w_s, dw_s, last_z, last_w, last_dw, has_last_step, dt,
+                                          a_wz, a_ww, j_inverse)
     p_minus = f @ p @ np.ascontiguousarray(f.T) + q_d
     p_minus = np.ascontiguousarray(0.5 * (p_minus + p_minus.T))
     none = np.zeros((ni, 0))
@@ -141,4 +155,6 @@ def model_step_update(cs, t, dt, drive, drive_rate, drive_acc, inputs,
                       no, q_s, qd_s, r_s, np.zeros_like(l_lu), np.zeros_like(l_piv), np.zeros_like(l_lower),
                       l_lu, l_piv, l_lower, has_last,
                       acc_tol, max_iter, contraction, pos_tol, pos_max_iter, first_theta)
-    return (DONE if out[0] == CONVERGED else GENERAL_PATH), p_minus, out
+    if out[0] != CONVERGED:
+        return GENERAL_PATH, p_minus, out, False
+    return DONE, p_minus, out, is_positive_definite(p_minus)

@@ -381,7 +381,8 @@ class EKFObserver:
             if self.measurement == "discrete" and self._one_call_update:    # the kernel alone: no bookkeeping
                 b, c = self._blocks, np.ascontiguousarray
                 model_step_update(*self._kernel_start(self.t), c(self.p), c(b.transition.f), c(b.transition.q_d),
-                                  c(b.rkr), c(b.rcr), *self._kernel_newton())
+                                  c(b.rkr), c(b.rcr), *self._kernel_newton(), self.prediction == "linearized",
+                                  *self._linearized_prediction_arguments())
             if self._product_tables is not None:     # the sensors' compiled form
                 table, s = self._products_of(dict.fromkeys(self.sensors)), self.state
                 evaluate_products(*table[:7], table.channels, s.q, s.qd, np.zeros_like(s.q))
@@ -588,8 +589,9 @@ class EKFObserver:
         notes: list[str] = []
         one_call = self._model_step_update(t) if self._one_call_update and isinstance(
             self.kinematics, CompiledMatrixR) else None
+        p_minus_definite = False      # the kernel's test of P- (a P of the general path is tested in _commit)
         if one_call is not None:
-            step, p_minus = one_call
+            step, p_minus, p_minus_definite = one_call
         else:
             prior = self._prior(t, kinematics_at_prediction=False)
             p_minus = prior.p_minus
@@ -607,7 +609,7 @@ class EKFObserver:
         predict_only = used.size == 0
         if predict_only and sample and not notes:
             notes.append("every channel rejected: predict-only step")
-        self._commit(t, step, p_new, jumped=bool(used.size))
+        self._commit(t, step, p_new, jumped=bool(used.size), p_definite=p_minus_definite and p_new is p_minus)
         self.counters["predict_only_steps"] += int(predict_only)
         self.counters["rejected_channels"] += sum(r.reason != "non-finite value" for r in rejected)
         return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), step.iterations, innov,
@@ -794,7 +796,7 @@ class EKFObserver:
         y = _sample_vector(sample)
         bound = self.gate.sigmas if self.gate.enabled else np.inf
         c = np.ascontiguousarray
-        status, prior_counts, innovation_arrays, used, p_new, scale, out = coordinate_update(
+        status, prior_counts, innovation_arrays, used, p_new, scale, out, p_definite = coordinate_update(
             *self._kernel_start(t), index, y, r_d, c(self.p), c(blocks.transition.f), c(blocks.transition.q_d),
             c(blocks.rkr), c(blocks.rcr), bound, self.max_gain_step, self.max_correction_rate,
             self.max_correction_acceleration, self.max_velocity_coupling, *self._kernel_newton())
@@ -812,7 +814,7 @@ class EKFObserver:
         innov = Innovation(present, nu, s_cov, standardized, accepted, float(nis), names)
         rejected = _rejections(innov, used, bound)
         notes = (f"correction limited: measurement covariance inflated by {1.0 / scale:.3g}",) if scale < 1.0 else ()
-        self._commit(t, step, p_new)
+        self._commit(t, step, p_new, p_definite=p_definite)
         self.counters["rejected_channels"] += sum(r.reason != "non-finite value" for r in rejected)
         self.counters["limited_corrections"] += int(scale < 1.0)
         return Estimate(self.t, self.z.copy(), self.w.copy(), self.p.copy(), step.iterations, innov,
@@ -835,32 +837,36 @@ class EKFObserver:
         innov = Innovation(present, nu, s, standardized, accepted, float(nis), stacked.names)
         return innov, _rejections(innov, used, bound), used, dx, p_upd
 
-    def _model_step_update(self, t: float) -> tuple[StepResult, np.ndarray] | None:
+    def _model_step_update(self, t: float) -> tuple[StepResult, np.ndarray, bool] | None:
         """The model's step from the estimate and ``P-`` in one compiled call
         (:func:`~observer.filters.coordinate_update_kernel.model_step_update`), with the
-        bookkeeping of the general path; None where Newton did not converge (the general
-        path then makes the step, with its retries, from the unchanged state).
+        bookkeeping of the general path, and whether ``P-`` is positive definite (the
+        kernel's test); None where Newton did not converge (the general path then makes the
+        step, with its retries, from the unchanged state).
         """
         k, blocks = self.kinematics, self._blocks
         c = np.ascontiguousarray
-        status, p_minus, out = model_step_update(
-            *self._kernel_start(t), c(self.p), c(blocks.transition.f), c(blocks.transition.q_d), c(blocks.rkr),
-            c(blocks.rcr), *self._kernel_newton())
+        linearized = self.prediction == "linearized"
+        status, p_minus, out, p_definite = model_step_update(
+            *self._kernel_start(t, dw_step=not linearized), c(self.p), c(blocks.transition.f),
+            c(blocks.transition.q_d), c(blocks.rkr), c(blocks.rcr), *self._kernel_newton(), linearized,
+            *self._linearized_prediction_arguments())
         if status != DONE:
             return None
         record_kernel_attempt(k, out)
         step = converged_step_result(k, t, out, blocks, False, int(out[1][5]), out[1])
         self.counters["residual_evaluations"] += step.residual_evaluations
-        return step, p_minus
+        return step, p_minus, bool(p_definite)
 
-    def _kernel_start(self, t: float) -> tuple:
+    def _kernel_start(self, t: float, dw_step: bool = True) -> tuple:
         """The first arguments of the one-call kernels: the system, the inputs at ``t``, the
-        step's start (the estimate) and the kinematics' last factorization."""
+        step's start (the estimate) with ``dw_step`` (:meth:`_dw_step`; zeros if not
+        ``dw_step``: a kernel that makes it itself) and the kinematics' last factorization."""
         k, s = self.kinematics, self.state
         drive, rate, acc, inputs = k._inputs_at(t)
         have_last = isinstance(k._last_factor, BlockFactor)
         last = k._last_factor if have_last else k._no_factor
-        dw_step = self._dw_step()
+        dw_step = self._dw_step() if dw_step else None
         c = np.ascontiguousarray
         return (k.compiled, float(t), float(self.dt), drive, rate, acc, inputs, s.q, s.qd, s.c, s.r,
                 c(self.z, dtype=float), c(self.zd, dtype=float), c(self.w, dtype=float), c(self.dw, dtype=float),
@@ -884,6 +890,18 @@ class EKFObserver:
         drift = np.zeros(self.layout.n_z) if last is None else unexplained_dw_change(
             *last, self.z, self.w, self.dw, model.a_wz, model.a_ww)
         return linearized_dw_step(self.zd, self.w, self.dw, self.dt, *model, drift)
+
+    def _linearized_prediction_arguments(self) -> tuple:
+        """What :func:`~observer.filters.coordinate_update_kernel.model_step_update` reads to
+        make the linearized ``dw_step`` itself (:meth:`_dw_step`, in one call with the step):
+        the last step ``z, w, dw`` and whether there is one, and ``A_wz, A_ww, J^{-1}``
+        (placeholders where the prediction is extrapolated)."""
+        last = self._last_step
+        model = self._blocks.linearized
+        if model is None:
+            zeros = np.zeros((self.layout.n_z, self.layout.n_z))
+            model = (zeros, zeros, zeros)
+        return (*(self._no_last_step if last is None else last), last is not None, *model)
 
     @property
     def _contraction_floor(self) -> float:
@@ -998,13 +1016,16 @@ class EKFObserver:
         raise NewtonError(f"observer step to t = {t:.6f} s failed without the measurement too, "
                           f"also in 8 substeps: {first_error}") from first_error
 
-    def _commit(self, t: float, step: StepResult, p_new: np.ndarray, jumped: bool = False) -> None:
+    def _commit(self, t: float, step: StepResult, p_new: np.ndarray, jumped: bool = False,
+                p_definite: bool = False) -> None:
         """The new estimate replaces the old one: the only place the observer's state changes.
 
         ``jumped``: a discrete update moved the state, so the last accelerations are not
         those of this trajectory (the next prediction takes no jerk term), and a refresh part
-        due now waits for the next update (``refresh_spread``)."""
-        if not (isinstance(self.kinematics, CompiledMatrixR) and is_positive_definite(np.ascontiguousarray(p_new))):
+        due now waits for the next update (``refresh_spread``). ``p_definite``: the kernel
+        that made ``p_new`` found it positive definite (the test made here otherwise)."""
+        if not (p_definite or (isinstance(self.kinematics, CompiledMatrixR)
+                               and is_positive_definite(np.ascontiguousarray(p_new)))):
             check_positive_semidefinite("P", p_new, f"at t = {t:.6f} s")   # the compiled test decides the usual case
         self._last_step = None if jumped else (self.z, self.w, self.dw)
         self.t, self.z, self.w, self.dw, self.zd, self.state = t, step.z, step.w, step.dw, step.zd, step.state

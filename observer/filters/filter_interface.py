@@ -28,9 +28,8 @@ What an update guarantees (:class:`observer.filters.ekf.EKFObserver`,
 
 from __future__ import annotations
 
-import contextlib
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from typing import Protocol
@@ -278,24 +277,56 @@ def find_blas_libraries() -> None:
     _blas_libraries()
 
 
-@contextlib.contextmanager
-def one_blas_thread() -> Iterator[None]:
-    """Run the block with one BLAS thread.
+class _OneBlasThread:
+    """The context of :func:`one_blas_thread`: one per process, counting how deep it is entered.
+
+    Only the outermost entry reads and sets the libraries' threads (and the outermost exit
+    restores them); an entry inside another is a counter's step. A class rather than a
+    generator: the context is entered once or twice per update.
+    """
+
+    def __init__(self) -> None:
+        self._depth = 0
+        self._changed: list[tuple] = []
+
+    def __enter__(self) -> None:
+        if self._depth == 0:
+            changed = []
+            try:
+                for lib in _blas_libraries():
+                    threads = lib.num_threads
+                    if threads != 1:
+                        lib.set_num_threads(1)
+                        changed.append((lib, threads))
+            except BaseException:
+                for lib, threads in changed:
+                    lib.set_num_threads(threads)
+                raise
+            self._changed = changed
+        self._depth += 1
+
+    def __exit__(self, *exc_info) -> bool:
+        self._depth -= 1
+        if self._depth == 0:
+            changed, self._changed = self._changed, []
+            for lib, threads in changed:
+                lib.set_num_threads(threads)
+        return False
+
+
+_ONE_BLAS_THREAD = _OneBlasThread()
+
+
+def one_blas_thread() -> _OneBlasThread:
+    """Run the block with one BLAS thread (``with one_blas_thread(): ...``).
 
     The observers' matrices are small (at most a few hundred rows): a multithreaded BLAS
     only adds synchronization, and on a loaded machine a 36 x 36 solve took 2.3 ms
     instead of 4 us with two threads. Every ``update`` enters this itself, so a caller need
     not; the libraries are found once and only those not at one thread already are set
-    and restored (threadpoolctl's ``limit`` context cost 50 us per update).
+    and restored (threadpoolctl's ``limit`` context cost 50 us per update). Entered inside
+    itself (a loop over the updates in one block, as :func:`observer.car.observe.observe_car`
+    runs them) it costs nothing more: reading the libraries' threads took about 4 us per
+    update and per deferred part.
     """
-    changed = []
-    for lib in _blas_libraries():
-        threads = lib.num_threads
-        if threads != 1:
-            lib.set_num_threads(1)
-            changed.append((lib, threads))
-    try:
-        yield
-    finally:
-        for lib, threads in changed:
-            lib.set_num_threads(threads)
+    return _ONE_BLAS_THREAD
