@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-from threadpoolctl import threadpool_info
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from observer.car.covariances import ObserverCovariances
 from observer.filters.ekf import EKFObserver, TwoSizeObserver
-from observer.filters.filter_interface import InnovationGate
+from observer.filters.filter_interface import InnovationGate, one_blas_thread
 from observer.integrator import NewtonError, TrapezoidalIntegrator
 from observer.natural.matrix_r import PositionProblemError
 from observer.natural.mechanisms import four_bar
@@ -156,6 +156,29 @@ def test_an_update_runs_on_one_blas_thread(truth, monkeypatch):
     monkeypatch.setattr(EKFObserver, "_update", spy)
     obs.update(*truth[0])
     assert seen and set(seen) == {1}
+
+
+def test_one_blas_thread_nested_sets_and_restores_once():
+    """Inside, every BLAS library runs one thread; an inner exit keeps that, and only the
+    outermost exit restores the threads the block found (here 2), also after an error."""
+    def threads():
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+    with threadpool_limits(limits=2, user_api="blas"):
+        assert threads() == {2}
+        with one_blas_thread():
+            assert threads() == {1}
+            with one_blas_thread():
+                assert threads() == {1}
+            assert threads() == {1}           # the inner exit does not restore
+        assert threads() == {2}
+        with pytest.raises(RuntimeError):
+            with one_blas_thread():
+                with one_blas_thread():
+                    raise RuntimeError("inside")
+        assert threads() == {2}               # restored on the way out of an error too
+        with one_blas_thread():
+            assert threads() == {1}           # and entered afresh after it
 
 
 # ----------------------------------------------------------------------------- the car
