@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from observer.filters.filter_interface import Estimate
+from observer.garbage_collection import collection_between_updates
 
 
 @dataclass(frozen=True)
@@ -196,12 +197,15 @@ def run_observer(
         Columns of the innovations (default: every channel of ``observer.sensors``).
 
     After ``on_update``, the loop makes the work the update left for later
-    (``observer.run_deferred()``, as an online loop does before the next sample).
+    (``observer.run_deferred()``, as an online loop does before the next sample) and the
+    garbage collection that is due (the collector is out of the updates meanwhile:
+    :func:`~observer.garbage_collection.collection_between_updates`).
 
     The run's ``cpu_time_s`` and ``wall_time_s`` are those of the updates with their
     samples and inputs and of their deferred work (what an online user pays), not of the
     recording or ``on_update``; ``update_wall_time_s`` holds each update's wall-clock time
-    (its latency: sample in, estimate out), ``deferred_wall_time_s`` that of its deferred work.
+    (its latency: sample in, estimate out), ``deferred_wall_time_s`` that of its deferred work
+    and collection.
     """
     times = np.asarray(times, dtype=float)
     if channel_names is None:
@@ -210,16 +214,18 @@ def run_observer(
     rec.start(float(times[0]), observer.z, observer.w, observer.p)
     cpu = 0.0     # timed: the samples, inputs and updates, not the recording
     latency, deferred = np.full(len(times), np.nan), np.full(len(times), np.nan)
-    for k in range(1, len(times)):
-        cpu0, wall0 = _time.process_time(), _time.perf_counter()
-        est = observer.update(float(times[k]), samples(k), None if inputs is None else inputs(k))
-        cpu, latency[k] = cpu + _time.process_time() - cpu0, _time.perf_counter() - wall0
-        rec.add(k, est)
-        if on_update is not None:
-            on_update(k, est)
-        cpu0, wall0 = _time.process_time(), _time.perf_counter()
-        observer.run_deferred()
-        cpu, deferred[k] = cpu + _time.process_time() - cpu0, _time.perf_counter() - wall0
+    with collection_between_updates() as garbage:
+        for k in range(1, len(times)):
+            cpu0, wall0 = _time.process_time(), _time.perf_counter()
+            est = observer.update(float(times[k]), samples(k), None if inputs is None else inputs(k))
+            cpu, latency[k] = cpu + _time.process_time() - cpu0, _time.perf_counter() - wall0
+            rec.add(k, est)
+            if on_update is not None:
+                on_update(k, est)
+            cpu0, wall0 = _time.process_time(), _time.perf_counter()
+            observer.run_deferred()
+            garbage.collect_due()
+            cpu, deferred[k] = cpu + _time.process_time() - cpu0, _time.perf_counter() - wall0
     return ObserverRun(**rec.rows, channel_names=tuple(channel_names), notes=tuple(rec.notes),
                        counters=dict(observer.counters), cpu_time_s=cpu,
                        wall_time_s=float(np.sum(latency[1:]) + np.sum(deferred[1:])),

@@ -24,9 +24,11 @@ the whole maneuver (``--observer-t-end`` to shorten both observers' runs); the w
 the ``dt`` deadline, and the cost of the updates that complete a refresh of the
 linearization (A, Eq. 9, and its P flow; its forward differences are spread over the
 updates before, ``EKFObserver.refresh_spread``). After each update the loop makes the work
-the update left for after its estimate (``EKFObserver.run_deferred``: the refresh's part),
-as an online loop does before the next sample; the ``period_*`` figures are those of an
-update with its deferred work, the load of one sample period. CPU times include both.
+the update left for after its estimate (``EKFObserver.run_deferred``: the refresh's part)
+and the garbage collection that is due (Python's collector is off in the updates:
+:func:`observer.garbage_collection.collection_between_updates`), as an online loop does
+before the next sample; the ``period_*`` figures are those of an update with its deferred
+work, the load of one sample period. CPU times include both.
 
 Start-up: the time of a fresh process that builds the car and runs a few model steps and
 observer updates, with an empty compilation cache (cold: numba compiles every kernel) and
@@ -64,6 +66,7 @@ from threadpoolctl import threadpool_limits
 from observer.car.covariances import ObserverCovariances
 from observer.car.observe import car_measurements, observe_car
 from observer.car.simulate import car_observer, simulate_model, simulate_observer
+from observer.garbage_collection import collection_between_updates
 from studies.cli import positive_float, positive_int, run_main
 from studies.outputs import check_output_folder, study_output
 from studies.provenance import provenance, write_json
@@ -150,16 +153,19 @@ def paper_observer_run(params, maneuver, measurements: VehicleRun) -> dict:
     clock, cpu_clock = time.perf_counter, time.process_time
     with threadpool_limits(limits=1, user_api="blas"):
         _, obs = car_observer(params, maneuver, measurements.dt, float(measurements.time[0]))
-        for k in range(steps):
-            before = obs.counters["tangent_evaluations"]
-            start, start_cpu = clock(), cpu_clock()
-            obs.update(float(measurements.time[k + 1]), measurements.channels[k + 1])
-            latency[k], cpu[k] = clock() - start, cpu_clock() - start_cpu
-            # the estimate is out: the update's deferred work, in the time before the next sample
-            start, start_cpu = clock(), cpu_clock()
-            obs.run_deferred()
-            deferred[k], cpu[k] = clock() - start, cpu[k] + cpu_clock() - start_cpu
-            refreshed[k] = obs.counters["tangent_evaluations"] > before
+        with collection_between_updates() as garbage:
+            for k in range(steps):
+                before = obs.counters["tangent_evaluations"]
+                start, start_cpu = clock(), cpu_clock()
+                obs.update(float(measurements.time[k + 1]), measurements.channels[k + 1])
+                latency[k], cpu[k] = clock() - start, cpu_clock() - start_cpu
+                # the estimate is out: the update's deferred work and the garbage collection
+                # that is due, in the time before the next sample
+                start, start_cpu = clock(), cpu_clock()
+                obs.run_deferred()
+                garbage.collect_due()
+                deferred[k], cpu[k] = clock() - start, cpu[k] + cpu_clock() - start_cpu
+                refreshed[k] = obs.counters["tangent_evaluations"] > before
     return {"latency_s": latency, "deferred_s": deferred, "refreshed": refreshed, "cpu_time_s": float(cpu.sum()),
             "newton_iterations": obs.counters["newton_iterations"],
             "stats": latency_stats(latency, refreshed, measurements.dt, deferred)}

@@ -47,6 +47,7 @@ from threadpoolctl import threadpool_limits
 
 from observer.car.observe import car_measurements
 from observer.car.sensors import SENSOR_SETS
+from observer.garbage_collection import collection_between_updates
 from studies.benchmark import noisy_paper_channels
 from studies.cli import positive_float, run_main
 from studies.outputs import check_output_folder, study_output
@@ -98,11 +99,13 @@ def paired_calls(subjects: tuple, count: int, calls: Callable[[int], tuple], aft
     """For k = 0..count-1, ``calls(k)``'s two calls (of the base's subject, then the new's;
     no arguments), one of each in turn, the order alternating from k to k: each call's
     latency, its CPU time with ``after(subject)`` (None: nothing after), and the largest
-    ``differences(base, new)`` (state, covariance) over the run."""
+    ``differences(base, new)`` (state, covariance) over the run. Python's garbage
+    collector is off in the calls (:func:`~observer.garbage_collection.collection_between_updates`):
+    what is due is collected after both, in neither's time."""
     latency, cpu = np.zeros((2, count)), np.zeros((2, count))
     state_diff, p_diff = 0.0, 0.0
     clock, cpu_clock = time.perf_counter, time.process_time
-    with threadpool_limits(limits=1, user_api="blas"):
+    with threadpool_limits(limits=1, user_api="blas"), collection_between_updates() as garbage:
         for k in range(count):
             call = calls(k)
             for i in ((0, 1) if k % 2 else (1, 0)):
@@ -114,6 +117,7 @@ def paired_calls(subjects: tuple, count: int, calls: Callable[[int], tuple], aft
                 cpu[i, k] = cpu_clock() - start_cpu
             state, covariance = differences(*subjects)
             state_diff, p_diff = max(state_diff, state), max(p_diff, covariance)
+            garbage.collect_due()      # the garbage of both, in neither's time
     return {"latency_s": latency, "cpu_s": cpu, "max_state_difference": state_diff,
             "max_covariance_difference": p_diff, "counters_equal": subjects[0].counters == subjects[1].counters}
 

@@ -88,6 +88,8 @@ class CompiledMatrixR(MatrixR):
             out = kk.kinematics(self.compiled, q0, z0, zd0, drive, drive, drive, empty.lu, empty.piv, empty.lower,
                                 False, self.tol, self.max_iter)
             q, qd, c, r = out[3:7]
+            # Eq. (5) alone, as with_velocity makes it (a retried step's trial state)
+            kk.acceleration_offset(self.compiled, q, qd, drive, *out[7:10])
             kk.project(self.compiled, r, c, applied_forces(self.compiled, inputs, q, qd))
             kk.moved_velocity(self.compiled, q, qd, r, zd0, zd0)
             warm_up_step(self.compiled, q, qd, c, r, np.ascontiguousarray(q[a.iz]), drive, inputs, empty)
