@@ -7,7 +7,7 @@ since its own last collection pass its threshold (10 and 10). A collection stops
 program while it traverses the generations it collects, and where that falls inside an
 update, it is that update's latency. Measured on this project's machine with the car, its
 observers and Exudyn loaded (about 206 000 tracked objects): a collection of the youngest
-generation 0.05-0.3 ms, of the middle one up to 1.1 ms, a full collection 100-140 ms.
+generation 0.05-0.3 ms, of the middle one up to 1.1 ms, a full collection 65-140 ms.
 
 Inside :func:`collection_between_updates`:
 
