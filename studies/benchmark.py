@@ -21,7 +21,8 @@ Newton-Raphson starts farther from its solution.
 Online latency: each observer fed one sample at a time, as from a live sensor stream, over
 the whole maneuver (``--observer-t-end`` to shorten both observers' runs); the wall-clock time of each update
 (sample in, estimate out) gives its median, 90th and 99th percentiles and maximum, the share of updates that miss
-the ``dt`` deadline, and the cost of the updates that complete a refresh of the
+the ``dt`` deadline, each run's largest updates with their instants and Newton iterations
+(``largest_updates``: what a maximum was), and the cost of the updates that complete a refresh of the
 linearization (A, Eq. 9, and its P flow; its forward differences are spread over the
 updates before, ``EKFObserver.refresh_spread``). After each update the loop makes the work
 the update left for after its estimate (``EKFObserver.run_deferred``: the refresh's part)
@@ -54,6 +55,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
@@ -144,12 +146,33 @@ def latency_stats(latency: np.ndarray, refreshed: np.ndarray | None, dt: float,
     return out
 
 
+#: how many of each run's largest updates the summary names
+LARGEST_UPDATES = 5
+
+
+def largest_updates(latency: np.ndarray, times: np.ndarray, iterations: np.ndarray,
+                    notes: Sequence[tuple[float, str]] = (), count: int = LARGEST_UPDATES) -> list[dict]:
+    """The ``count`` updates of the largest latency, largest first (of equal ones, the later):
+    each one's instant ``t_s``, its latency, the Newton iterations of its estimate's step
+    (``Estimate.newton_iterations``: 0 for a step made in substeps) and its notes (from
+    ``notes``, ``(t, note)`` of every update that had one): what the maximum of a run was."""
+    if not (latency.shape == times.shape == iterations.shape):
+        raise ValueError(f"latency {latency.shape}, times {times.shape} and iterations {iterations.shape} "
+                         "must have one entry per update")
+    order = np.argsort(latency, kind="stable")[::-1][:count]
+    return [{"t_s": float(times[i]), "latency_s": float(latency[i]), "newton_iterations": int(iterations[i]),
+             "notes": [note for t, note in notes if abs(t - times[i]) <= 1e-9 * max(1.0, abs(t))]}
+            for i in order]
+
+
 def paper_observer_run(params, maneuver, measurements: VehicleRun) -> dict:
     """The paper's observer fed one sample at a time (the online use): each update's CPU and
     wall-clock time, which updates refreshed the linearization, and the Newton iterations."""
     steps = len(measurements.time) - 1
     latency, deferred, cpu = np.zeros(steps), np.zeros(steps), np.zeros(steps)
     refreshed = np.zeros(steps, dtype=bool)
+    iterations = np.zeros(steps, dtype=int)
+    notes: list[tuple[float, str]] = []
     clock, cpu_clock = time.perf_counter, time.process_time
     with threadpool_limits(limits=1, user_api="blas"):
         _, obs = car_observer(params, maneuver, measurements.dt, float(measurements.time[0]))
@@ -157,8 +180,10 @@ def paper_observer_run(params, maneuver, measurements: VehicleRun) -> dict:
             for k in range(steps):
                 before = obs.counters["tangent_evaluations"]
                 start, start_cpu = clock(), cpu_clock()
-                obs.update(float(measurements.time[k + 1]), measurements.channels[k + 1])
+                estimate = obs.update(float(measurements.time[k + 1]), measurements.channels[k + 1])
                 latency[k], cpu[k] = clock() - start, cpu_clock() - start_cpu
+                iterations[k] = estimate.newton_iterations
+                notes.extend((estimate.t, note) for note in estimate.notes)
                 # the estimate is out: the update's deferred work and the garbage collection
                 # that is due, in the time before the next sample
                 start, start_cpu = clock(), cpu_clock()
@@ -168,7 +193,9 @@ def paper_observer_run(params, maneuver, measurements: VehicleRun) -> dict:
                 refreshed[k] = obs.counters["tangent_evaluations"] > before
     return {"latency_s": latency, "deferred_s": deferred, "refreshed": refreshed, "cpu_time_s": float(cpu.sum()),
             "newton_iterations": obs.counters["newton_iterations"],
-            "stats": latency_stats(latency, refreshed, measurements.dt, deferred)}
+            "stats": latency_stats(latency, refreshed, measurements.dt, deferred),
+            "largest_updates": largest_updates(latency, np.asarray(measurements.time[1:], dtype=float), iterations,
+                                               notes)}
 
 
 def noisy_paper_channels(measurements: VehicleRun, seed: int) -> VehicleRun:
@@ -192,7 +219,8 @@ def esc_observer_run(params, maneuver, truth: VehicleRun, seed: int) -> dict:
     latency, deferred = run.update_wall_time_s[1:], run.deferred_wall_time_s[1:]
     return {"latency_s": latency, "deferred_s": deferred, "cpu_time_s": run.cpu_time_s,
             "newton_iterations": run.counters["newton_iterations"],
-            "stats": latency_stats(latency, None, truth.dt, deferred)}
+            "stats": latency_stats(latency, None, truth.dt, deferred),
+            "largest_updates": largest_updates(latency, run.time[1:], run.newton_iterations[1:], run.notes)}
 
 
 #: what the start-up measurement runs in a fresh process (the warm-up process's work,
@@ -297,10 +325,10 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         noisy_rows.append({"observer_cpu_time_s": noisy["cpu_time_s"],
                            "observer_newton_iterations": noisy["newton_iterations"],
                            "ratio_observer_to_prototype": noisy["cpu_time_s"] / obs_t / proto_rate,
-                           "latency": noisy["stats"]})
+                           "latency": noisy["stats"], "largest_updates": noisy["largest_updates"]})
         esc_rows.append({"observer_cpu_time_s": esc["cpu_time_s"], "observer_newton_iterations": esc["newton_iterations"],
                          "ratio_observer_to_prototype": esc["cpu_time_s"] / obs_t / proto_rate,
-                         "latency": esc["stats"]})
+                         "latency": esc["stats"], "largest_updates": esc["largest_updates"]})
         short = proto.until(args.formulation_t_end)
         n_i, _ = simulate_observer(model_params, maneuver, short, formulation="n_i")
         two, _ = simulate_observer(model_params, maneuver, short, formulation="2n_i")
@@ -321,9 +349,11 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
     lmed = {key: statistics.median(x["stats"][key] for x in latencies)
             for key in latencies[0]["stats"] if latencies[0]["stats"][key] is not None}
     obs_t = rows[0]["observer_simulated_time_s"]
-    emed = {key: statistics.median(r[key] for r in esc_rows) for key in esc_rows[0] if key != "latency"}
+    emed = {key: statistics.median(r[key] for r in esc_rows) for key in esc_rows[0]
+            if key not in ("latency", "largest_updates")}
     elmed = {key: statistics.median(r["latency"][key] for r in esc_rows) for key in esc_rows[0]["latency"]}
-    nmed = {key: statistics.median(r[key] for r in noisy_rows) for key in noisy_rows[0] if key != "latency"}
+    nmed = {key: statistics.median(r[key] for r in noisy_rows) for key in noisy_rows[0]
+            if key not in ("latency", "largest_updates")}
     nlmed = {key: statistics.median(r["latency"][key] for r in noisy_rows)
              for key in noisy_rows[0]["latency"] if noisy_rows[0]["latency"][key] is not None}
     steps, sim_t = rows[0]["steps"], rows[0]["simulated_time_s"]
@@ -334,7 +364,8 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         "runs": rows,
         "median": med,
         "formulations": {"t_end_s": args.formulation_t_end, "runs": formulations, "median": fmed},
-        "latency": {"t_end_s": obs_t, "runs": [x["stats"] for x in latencies], "median": lmed},
+        "latency": {"t_end_s": obs_t, "runs": [x["stats"] for x in latencies], "median": lmed,
+                    "largest_updates": [x["largest_updates"] for x in latencies]},
         "esc": {"sensor_set": "esc", "seed": args.seed, "runs": esc_rows, "median": emed,
                 "latency": {"t_end_s": obs_t, "median": elmed},
                 "real_time_factor": emed["observer_cpu_time_s"] / obs_t},
@@ -362,6 +393,12 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         return (f"| {name} | {1e3 * lat['median_s']:.3f} | {1e3 * lat['p90_s']:.3f} | {1e3 * lat['p99_s']:.3f} | "
                 f"{1e3 * lat['max_s']:.2f} | {100 * lat['fraction_over_dt']:.2f} % | {1e3 * lat['period_p99_s']:.3f} | "
                 f"{1e3 * lat['period_max_s']:.2f} | {100 * lat['period_fraction_over_dt']:.2f} % |")
+
+    def largest_line(name: str, runs: list[list[dict]], shown: int = 3) -> str:
+        def update(u: dict) -> str:
+            said = " (notes)" if u["notes"] else ""
+            return f"{u['t_s']:.3f} s {1e3 * u['latency_s']:.2f} ms {u['newton_iterations']} it.{said}"
+        return f"- {name}: " + " | ".join(", ".join(update(u) for u in run[:shown]) for run in runs)
 
     table_lines = [
         f"| run | CPU time (s), median of {args.repeats} | Newton iterations | per step | CPU / simulated time |",
@@ -396,6 +433,13 @@ def run_study(args: argparse.Namespace, argv: list[str] | None) -> dict:
         f"{1e3 * lmed['median_other_s']:.3f} ms), {100 * lmed['share_of_time_in_refreshing_updates']:.0f} % of the "
         f"updates' time; with that work their periods take {1e3 * lmed['median_refreshing_period_s']:.2f} ms, and "
         f"the deferred work of any update {1e3 * lmed['deferred_max_s']:.2f} ms at most.",
+        "",
+        "The largest updates of each run (t, latency, the Newton iterations of the estimate's step; "
+        "\"notes\": the update said more, in `summary.json`), run by run:",
+        "",
+        largest_line("paper's 14 sensors", [x["largest_updates"] for x in latencies]),
+        largest_line("paper's 14 sensors, noisy samples", [r["largest_updates"] for r in noisy_rows]),
+        largest_line("esc set", [r["largest_updates"] for r in esc_rows]),
         "",
         f"Observer formulations over the first {args.formulation_t_end:g} s: 2 n_i / n_i CPU time "
         f"{fmed['ratio_two_n_i_to_n_i']:.2f} (median), Newton iterations {fmed['two_n_i_newton_iterations']:.0f} "
