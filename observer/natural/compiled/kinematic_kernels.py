@@ -26,6 +26,11 @@ from observer.natural.compiled.constraint_kernels import (
 #: solve_position's status codes
 CONVERGED, NOT_CONVERGED, SINGULAR = 0, 1, 2
 
+#: the velocity problem solves its right-hand sides in a multiple of this many columns
+#: (eight doubles, one AVX-512 register): on the car 15 -> 16 columns took its block
+#: solve from 14.0 to 10.4 us (in-loop, one-off timing; the same values to the bit)
+RHS_WIDTH = 8
+
 
 @njit(cache=True)
 def solve_position(sa, q_guess, z, drive, lu, piv, lower, have_factor, tol, max_iter):
@@ -100,13 +105,17 @@ def velocity_problem(sa, q, zd, drive_rate, lu, piv, lower):
     bad = factor_blocks(sa, jac, lu, piv, lower)
     if bad >= 0:
         return bad, r, qd
-    rhs = np.zeros((nd, ni + 1))
+    # the n_i + 1 right-hand sides in a multiple of RHS_WIDTH columns (the rest zero): the
+    # solve's row operations then run without a scalar remainder (each column sees the same
+    # operations either way)
+    width = -(-(ni + 1) // RHS_WIDTH) * RHS_WIDTH
+    rhs = np.zeros((nd, width))
     for k in range(nd):
         for j in range(ni):
             rhs[k, j] = -jac[k, iz[j]]
     for k in range(driver_rows.size):
         rhs[driver_rows[k], ni] = drive_rate[k]      # -Phi_t = +df/dt
-    sol = np.empty((nd, ni + 1))
+    sol = np.empty((nd, width))
     solve_blocks(sa, lu, piv, lower, rhs, sol)
     for j in range(ni):
         r[iz[j], j] = 1.0
