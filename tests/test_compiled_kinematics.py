@@ -100,6 +100,49 @@ def test_car_kinematics_equal_reference(car_pair):
             assert rel(blocks_fast, blocks_ref) < 1e-6   # forward differences of equal forces
 
 
+def test_velocity_problem_padding_changes_no_value(car_pair):
+    """The velocity problem solves R and S padded to a multiple of ``RHS_WIDTH`` columns: each
+    column must be the unpadded block solve's to the bit, the factorization that of
+    ``factor_blocks`` on the same Phi_q, and qd = R zd + S summed in the same order."""
+    from observer.natural.compiled import constraint_kernels as ck
+    from observer.natural.compiled import kinematic_kernels as kk
+
+    car, kin = car_pair
+    rng = np.random.default_rng(20261222)
+    q0, z, zd = _random_state(car, rng)
+    q = kin.kinematics(q0, z, zd, 0.0).q
+    a, cs = kin.arrays, kin.compiled
+    n, ni, nd = a.n, a.iz.size, a.id.size
+    assert (ni + 1) % kk.RHS_WIDTH != 0      # the car's case pads (15 -> 16 columns)
+    rate = 0.3 + rng.standard_normal(a.driver_rows.size)
+    empty = kin._no_factor
+    lu, piv, lower = empty.lu.copy(), empty.piv.copy(), empty.lower.copy()
+    bad, r, qd = kk.velocity_problem(cs, q, zd, rate, lu, piv, lower)
+    assert bad == -1
+    jac = np.empty((nd, n))
+    ck.phi_q(cs, q, jac)
+    lu_ref, piv_ref, lower_ref = empty.lu.copy(), empty.piv.copy(), empty.lower.copy()
+    assert ck.factor_blocks(cs, jac, lu_ref, piv_ref, lower_ref) == -1
+    assert np.array_equal(lu, lu_ref) and np.array_equal(piv, piv_ref) and np.array_equal(lower, lower_ref)
+    rhs = np.zeros((nd, ni + 1))
+    rhs[:, :ni] = -jac[:, a.iz]
+    rhs[a.driver_rows, ni] = rate
+    sol = np.empty((nd, ni + 1))
+    ck.solve_blocks(cs, lu_ref, piv_ref, lower_ref, rhs, sol)
+    r_ref = np.zeros((n, ni))
+    r_ref[a.iz, np.arange(ni)] = 1.0
+    r_ref[a.id] = sol[:, :ni]
+    assert np.array_equal(r, r_ref)
+    qd_ref = np.zeros(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(ni):
+            acc += r_ref[i, j] * zd[j]
+        qd_ref[i] = acc
+    qd_ref[a.id] += sol[:, ni]
+    assert np.array_equal(qd, qd_ref)
+
+
 def test_position_problem_error_names_the_constraint(car_pair):
     car, fast = car_pair
     q0 = car.system.coordinates.initial_vector()
